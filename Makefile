@@ -1,0 +1,28 @@
+# The two set-up commands of the README. Both create .venv on first use (upgrading pip first: the
+# venv's bundled pip cannot resolve this dependency set), install RoboICL, then run.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+export LITELLM_LOCAL_MODEL_COST_MAP := True
+
+.PHONY: setup run test test-fast clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q -U pip
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+run: setup
+	$(PY) -m roboicl_core embodiment=franka shots=3
+
+test: setup
+	$(PY) -m pytest -m "slow or not slow" -q
+
+test-fast: setup
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) runs outputs multirun .pytest_cache

@@ -1,0 +1,35 @@
+# RoboICL: top-level configuration. Every group mirrors a plugin kind; every option below can be
+# overridden on the command line (`python -m roboicl_core embodiment=franka shots=3`).
+defaults:
+  - embodiment: franka
+  - task: null          # null: the embodiment's default task (embodiment.default_task)
+  - model: scripted     # offline privileged expert; `model=litellm model.name=...` for a real VLM
+  - memory: anchored
+  - gate: none
+  - _self_
+
+command: run            # run | record  (set by `python -m roboicl_core record ...`)
+
+shots: 0                # K demonstrations in the TRAIN context
+blocks_per_demo: auto   # J windows per demonstration; auto: 12 at K=1, 5 at K>=2
+memory_slots: auto      # B LIVE slots; auto: 25 at K=0, 12 at K=1, 5 at K>=2
+horizon: auto           # H action rows per call; auto: from the task's step limit (paper table)
+layouts: 2              # evaluation layouts 0..layouts-1 (or an explicit list)
+seed: 0
+image_cap: 50           # images per request; a configuration that cannot fit is refused
+max_corrections: 2      # extra model calls from one observation after a rejection
+episodes: 3             # `record`: demonstrations to record
+step_limit: null        # override the task's step limit T
+
+demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
+run_dir: ${hydra:runtime.output_dir}
+video: true             # write an MP4 of the camera mosaic per episode
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${embodiment.name}_${model.name}_k${shots}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+name: door
+embodiment: franka

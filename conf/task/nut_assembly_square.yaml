@@ -1,0 +1,2 @@
+name: nut_assembly_square
+embodiment: franka

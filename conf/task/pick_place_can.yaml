@@ -1,0 +1,2 @@
+name: pick_place_can
+embodiment: franka

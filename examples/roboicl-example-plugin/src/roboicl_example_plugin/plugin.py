@@ -1,0 +1,48 @@
+"""Hooks of the example plugin: one memory selector and a config directory for Hydra."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from roboicl_core import hookimpl
+from roboicl_core.contracts import MemorySelection
+from roboicl_core.types import Interaction
+
+
+class GripperEventMemory:
+    """Keeps the first B-1 interactions in which a gripper command changed, plus the latest.
+
+    Grasps and releases are where manipulation succeeds or fails, so they make good anchors. The
+    chosen anchors never change once chosen, so they stay cacheable for the rest of the episode.
+    """
+
+    name = "gripper_events"
+
+    def __init__(self, threshold: float = 0.5, **_: object) -> None:
+        self.threshold = float(threshold)
+
+    def _changed(self, interaction: Interaction) -> bool:
+        start = interaction.start_observation.state.arms
+        end = interaction.end_observation.state.arms
+        return any(abs(end[a].gripper - start[a].gripper) >= self.threshold for a in start)
+
+    def select(self, interactions: Sequence[Interaction], current_step: int, max_steps: int,
+               slots: int) -> MemorySelection:
+        if not interactions or slots <= 0:
+            return MemorySelection(shown=(), stable=())
+        anchors = [i for i, it in enumerate(interactions[:-1]) if self._changed(it)][: max(slots - 1, 0)]
+        shown = sorted({*anchors, len(interactions) - 1})
+        return MemorySelection(shown=tuple(shown), stable=tuple(anchors))
+
+    def max_shown(self, slots: int) -> int:
+        return slots
+
+
+@hookimpl
+def roboicl_register_memory_selectors(register):
+    register("gripper_events", GripperEventMemory)
+
+
+@hookimpl
+def roboicl_config_searchpath():
+    return ["pkg://roboicl_example_plugin.conf"]

@@ -1,0 +1,1 @@
+"""Built-in plugin: offline model backends (the scripted privileged expert, replay)."""

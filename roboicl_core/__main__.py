@@ -1,0 +1,61 @@
+"""Command line: ``python -m roboicl_core [run|record|report|plugins] key=value ...``.
+
+``run`` (the default) evaluates a model on tasks x layouts; ``record`` records scripted-expert
+demonstrations; ``report RUN_DIR`` rebuilds a run's summary; ``plugins`` lists what is loaded.
+Everything else is Hydra: overrides, ``-m`` multiruns, ``--cfg job``, ``--info searchpath``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from . import plugins  # noqa: E402
+
+SUBCOMMANDS = ("run", "record", "report", "plugins")
+
+
+def print_plugins() -> int:
+    infos = plugins.manager().info()
+    for info in infos:
+        origin = "built-in" if info.builtin else info.distribution
+        print(f"{info.name}  {info.version}  ({origin})")
+        print(f"    hooks: {', '.join(info.hooks) or '-'}")
+        for kind, names in info.registers.items():
+            print(f"    {kind}: {', '.join(names)}")
+    return 0
+
+
+@hydra.main(config_path="pkg://roboicl_conf", config_name="config", version_base="1.3")
+def hydra_entry(cfg: DictConfig) -> float | None:
+    from .app import run_command
+
+    return run_command(cfg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    command = args[0] if args and args[0] in SUBCOMMANDS else "run"
+    if args and args[0] in SUBCOMMANDS:
+        args = args[1:]
+    if command == "plugins":
+        return print_plugins()
+    if command == "report":
+        from .app import run_tool
+
+        return run_tool(command, args)
+    # Plugins are loaded before Hydra composes, so their config search paths are visible.
+    plugins.manager()
+    sys.argv = [sys.argv[0], *([f"command={command}"] if command != "run" else []), *args]
+    hydra_entry()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

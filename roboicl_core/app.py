@@ -1,0 +1,100 @@
+"""What each command does once Hydra has composed the configuration."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from omegaconf import DictConfig, OmegaConf
+
+from . import plugins
+from .settings import ConfigError, RunSettings, resolve
+
+log = logging.getLogger("roboicl")
+
+
+class UserError(SystemExit):
+    """Exit with a one-line message (no traceback) for mistakes the user can fix."""
+
+    def __init__(self, message: str) -> None:
+        print(f"roboicl: error: {message}", file=sys.stderr)
+        super().__init__(2)
+
+
+def check_before_start(settings: RunSettings) -> None:
+    """Everything that can be refused from the config alone, before a simulator or model starts."""
+    from .horizon import resolve_horizon
+    from .requests import check_image_budget
+
+    for task in settings.tasks:
+        step_limit = settings.step_limit_for(task)
+        resolve_horizon(settings.horizon, step_limit)
+        selector = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
+        check_image_budget(
+            shots=settings.shots,
+            blocks_per_demo=settings.blocks_per_demo,
+            slots=settings.memory_slots,
+            image_cap=settings.image_cap,
+            terminal_observations=settings.shots if task.terminal_fallback else 0,
+            max_shown=selector.max_shown(settings.memory_slots),
+        )
+
+
+def run_command(cfg: DictConfig) -> float | None:
+    data = OmegaConf.to_container(cfg, resolve=True)
+    try:
+        settings = resolve(data, plugins.registry())
+        check_before_start(settings)
+    except (ConfigError, LookupError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    run_dir = Path(settings.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    from .artifacts import atomic_write_text
+
+    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    if settings.command == "record":
+        return _record(settings)
+    return _run(settings)
+
+
+def _run(settings: RunSettings) -> float | None:
+    from .evaluate import run_suite
+    from .report import console_summary, write_reports
+
+    rows = run_suite(settings)
+    summary = write_reports(settings.run_dir)
+    print(console_summary(rows))
+    print(f"run directory: {Path(settings.run_dir).resolve()}")
+    return summary["overall"]
+
+
+def _record(settings: RunSettings) -> None:
+    from .demo_store import DemoStore, ensure_demonstrations
+
+    store = DemoStore(settings.demo_store)
+    factory = plugins.registry().get("embodiment", settings.embodiment)
+    for task in settings.tasks:
+        have = store.count(task.embodiment, task.name)
+        ensure_demonstrations(store, lambda: factory(**settings.embodiment_options), task,
+                              have + settings.episodes if settings.extra.get("append") else settings.episodes,
+                              seed=settings.seed)
+        print(f"{task.embodiment}/{task.name}: {store.count(task.embodiment, task.name)} demonstrations "
+              f"in {store.path(task.embodiment, task.name)}")
+    return None
+
+
+def run_tool(command: str, args: list[str]) -> int:
+    if not args or args[0].startswith("-"):
+        print(f"usage: python -m roboicl_core {command} RUN_DIR", file=sys.stderr)
+        return 2
+    run_dir = Path(args[0])
+    if not (run_dir / "results.jsonl").exists():
+        print(f"roboicl: error: {run_dir} holds no results.jsonl; pass a run directory "
+              f"(runs/... or multirun/.../N).", file=sys.stderr)
+        return 2
+    from .report import console_summary, load_results, write_reports
+
+    write_reports(run_dir)
+    print(console_summary(load_results(run_dir)))
+    print(f"wrote {run_dir / 'summary.md'}")
+    return 0

@@ -1,0 +1,235 @@
+"""The run directory: atomic writes, provenance, and per-episode records of what was sent and done.
+
+Layout of a run directory::
+
+    config.yaml            resolved configuration          provenance.json  git revision, versions
+    results.jsonl          one line per finished episode   results.json / results.csv / summary.md
+    blobs/<sha256>.jpg     every request image, stored once (content-addressed)
+    episodes/<key>/        requests/NNNN.json (as sent, images as blob references), replies/NNNN.json,
+                           receipts.jsonl, progress.jsonl, video.mp4 (camera mosaic at decision points)
+
+Accounting lives beside decisions here and is never fed back to the model.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .types import EmbodimentSpec, ModelReply, Observation, Progress
+
+SECRET_ENV_SUFFIXES = ("_API_KEY", "_TOKEN", "_SECRET", "_KEY")
+REDACTED = "[redacted]"
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` so that readers see the old file or the new one, never a torn one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: str | os.PathLike, data: Any) -> None:
+    atomic_write_text(path, json.dumps(scrub(data), indent=2, default=_json_default) + "\n")
+
+
+def append_jsonl(path: str | os.PathLike, record: Any) -> None:
+    """Append one JSON line and force it to disk (a crash leaves at most a torn last line)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line = json.dumps(scrub(record), default=_json_default, separators=(",", ":")) + "\n"
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write(line)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def read_jsonl(path: str | os.PathLike) -> list[Any]:
+    """Every complete JSON line; a torn final line from an interrupted write is ignored."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, bytes):
+        return {"bytes": len(obj)}
+    if hasattr(obj, "to_json"):
+        return obj.to_json()
+    if hasattr(obj, "__dict__"):
+        return {k: v for k, v in vars(obj).items() if not k.startswith("_")}
+    return repr(obj)
+
+
+def secret_values() -> list[str]:
+    """Values of environment variables that look like credentials (never written anywhere)."""
+    return [
+        v
+        for k, v in os.environ.items()
+        if k.upper().endswith(SECRET_ENV_SUFFIXES) and isinstance(v, str) and len(v) >= 8
+    ]
+
+
+_SECRET_KEYS = {"authorization", "api_key", "x-api-key", "api-key", "x-goog-api-key"}
+
+
+def scrub(data: Any, secrets: Iterable[str] | None = None) -> Any:
+    """A copy of ``data`` with credential-looking keys and known secret values redacted."""
+    values = [s for s in (secret_values() if secrets is None else secrets) if s]
+
+    def walk(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {
+                k: (REDACTED if isinstance(k, str) and k.lower() in _SECRET_KEYS else walk(v))
+                for k, v in x.items()
+            }
+        if isinstance(x, (list, tuple)):
+            return [walk(v) for v in x]
+        if isinstance(x, str) and values:
+            for s in values:
+                if s in x:
+                    x = x.replace(s, REDACTED)
+        return x
+
+    return walk(data)
+
+
+def provenance() -> dict[str, Any]:
+    """Where a run came from: git revision, package versions, interpreter, machine."""
+    root = Path(__file__).resolve().parent.parent
+    rev = None
+    dirty = None
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        ).stdout.strip() or None
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=root, capture_output=True, text=True, timeout=5,
+            ).stdout.strip()
+        )
+    except (OSError, subprocess.SubprocessError):
+        pass
+    versions = {}
+    for dist in ("roboicl", "numpy", "mujoco", "robosuite", "pin", "litellm", "hydra-core", "pluggy",
+                 "opencv-python-headless", "h5py"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    return {
+        "git_revision": rev,
+        "git_dirty": dirty,
+        "versions": versions,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "created_unix": time.time(),
+        "argv": sys.argv,
+    }
+
+
+class EpisodeArtifacts:
+    """Records one episode's requests, replies, receipts, progress and video (an EpisodeRecorder)."""
+
+    def __init__(self, run_dir: str | os.PathLike, key: str, spec: EmbodimentSpec,
+                 video: bool = True, video_fps: float = 4.0) -> None:
+        self.run_dir = Path(run_dir)
+        self.dir = self.run_dir / "episodes" / key
+        self.blobs = self.run_dir / "blobs"
+        # An interrupted earlier attempt of this episode is replaced, not mixed in.
+        if self.dir.exists():
+            import shutil
+
+            shutil.rmtree(self.dir)
+        (self.dir / "requests").mkdir(parents=True, exist_ok=True)
+        (self.dir / "replies").mkdir(parents=True, exist_ok=True)
+        self.blobs.mkdir(parents=True, exist_ok=True)
+        self.spec = spec
+        self.video = video
+        self.video_fps = video_fps
+        self._writer = None
+        self._frames = 0
+        self._progress: list[dict[str, Any]] = []
+
+    def request(self, index: int, request: Any) -> None:
+        atomic_write_json(self.dir / "requests" / f"{index:04d}.json", request.to_json(blob_dir=self.blobs))
+
+    def reply(self, index: int, reply: ModelReply) -> None:
+        data = {
+            "call": None
+            if reply.call is None
+            else {"call_id": reply.call.call_id, "arguments": reply.call.arguments},
+            "error": reply.error,
+            "usage": reply.usage.to_json(),
+            "raw": reply.raw,
+        }
+        atomic_write_json(self.dir / "replies" / f"{index:04d}.json", data)
+
+    def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None:
+        append_jsonl(self.dir / "receipts.jsonl", {"call": index, "kind": kind, "receipt": receipt})
+
+    def step(self, step: int, progress: Progress) -> None:
+        # Buffered: one fsync per episode, not per control step.
+        self._progress.append(
+            {"step": step, "score": progress.score, "stages": list(progress.stages),
+             "success": progress.success}
+        )
+
+    def decision_frame(self, observation: Observation) -> None:
+        if not self.video or not observation.images:
+            return
+        from .images import mosaic
+
+        frame = np.ascontiguousarray(mosaic(observation.images, self.spec))
+        if self._writer is None:
+            import imageio.v2 as imageio
+
+            self._writer = imageio.get_writer(
+                self.dir / "video.mp4", fps=self.video_fps, codec="libx264", quality=7,
+                macro_block_size=16, ffmpeg_log_level="error",
+            )
+        self._writer.append_data(frame)
+        self._frames += 1
+
+    def close(self) -> None:
+        if self._progress:
+            lines = "".join(json.dumps(p, separators=(",", ":")) + "\n" for p in self._progress)
+            atomic_write_text(self.dir / "progress.jsonl", lines)
+            self._progress = []
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None

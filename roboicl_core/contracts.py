@@ -1,0 +1,163 @@
+"""The contracts plugins implement: runtime-checkable Protocols, no base classes required.
+
+An embodiment, a model backend, a memory selector, a gate or a demonstration source is any object
+with these attributes; ``isinstance(obj, Embodiment)`` checks the shape at registration time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from .types import (
+    CameraCalibration,
+    EmbodimentSpec,
+    GateJudgment,
+    Interaction,
+    IKResult,
+    ModelReply,
+    Observation,
+    Progress,
+    RobotState,
+    TaskSpec,
+)
+
+
+@runtime_checkable
+class Expert(Protocol):
+    """A scripted privileged expert: plans the next rows from simulator state (never shown to a model)."""
+
+    def reset(self) -> None:
+        """Forget any plan state; called after every environment reset."""
+
+    def plan(self, horizon: int) -> np.ndarray:
+        """The next ``horizon x d_a`` rows of world-frame increments and gripper targets."""
+
+
+@runtime_checkable
+class Embodiment(Protocol):
+    """A robot (simulated or real) the executor drives one control step at a time."""
+
+    spec: EmbodimentSpec
+
+    def tasks(self) -> Sequence[TaskSpec]:
+        """The tasks this embodiment can run."""
+
+    def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
+        """Start an episode of ``task`` on a reproducible ``layout``; returns the rendered step-0 observation."""
+
+    def observe(self, render: bool = True) -> Observation:
+        """The current observation; images only when ``render`` (decision points)."""
+
+    def joint_state(self) -> dict[str, np.ndarray]:
+        """Observed arm joint positions keyed by arm name."""
+
+    def solve_ik(
+        self, targets: Mapping[str, np.ndarray], seed_q: Mapping[str, np.ndarray]
+    ) -> dict[str, IKResult]:
+        """Joint targets for per-arm EE pose targets ``[x,y,z,qw,qx,qy,qz]``, seeded from ``seed_q``."""
+
+    def apply(self, joint_targets: Mapping[str, np.ndarray], grippers: Mapping[str, float]) -> None:
+        """Execute one control step towards the joint targets and gripper targets."""
+
+    def calibration(self) -> dict[str, CameraCalibration]:
+        """Per-camera intrinsics/extrinsics (at least the head camera when the spec names one)."""
+
+    def progress(self) -> Progress:
+        """Privileged staged score of the current episode; never enters a request."""
+
+    def expert(self) -> Expert:
+        """The scripted privileged expert for the current task."""
+
+    def close(self) -> None:
+        """Release simulator and renderer resources."""
+
+
+@dataclass
+class EpisodeInfo:
+    """What a model backend may know about the episode it serves (no privileged state)."""
+
+    task: TaskSpec
+    spec: EmbodimentSpec
+    horizon: int
+    layout: int
+    seed: int
+    episode_id: str
+    embodiment: Any = None
+    """The embodiment object; only privileged backends (``scripted``) may use it."""
+
+
+@runtime_checkable
+class ModelBackend(Protocol):
+    """Answers a provider-neutral request with one ``act`` call (or a model-readable failure)."""
+
+    name: str
+
+    def start_episode(self, info: EpisodeInfo) -> None:
+        """Called once before the first request of each episode."""
+
+    def propose(self, request: Any) -> ModelReply:
+        """One decision: the request is a ``roboicl_core.requests.Request``."""
+
+
+@dataclass(frozen=True)
+class MemorySelection:
+    """Which committed interactions a request shows in full."""
+
+    shown: tuple[int, ...]
+    """Indices (into the committed list) rendered in full, in time order."""
+    stable: tuple[int, ...] = ()
+    """Subset of ``shown`` that stays fixed for the rest of the episode (cache-markable)."""
+
+
+@runtime_checkable
+class MemorySelector(Protocol):
+    """A pure retention policy over committed LIVE interactions."""
+
+    name: str
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        """The interactions to show in full at ``current_step``; the rest become gaps."""
+
+    def max_shown(self, slots: int) -> int | None:
+        """Upper bound on interactions shown in full (``None``: unbounded)."""
+
+
+@dataclass
+class GateContext:
+    """Everything a gate may judge from: proprioception, tracking and the plan; never RGB."""
+
+    state: RobotState
+    latest_tracking: Mapping[str, Any]
+    controller_events: Sequence[Mapping[str, Any]]
+    execution_note: str
+    remaining_rows: np.ndarray
+    segment_length: int
+    executed_rows: np.ndarray
+    step: int
+    step_limit: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Gate(Protocol):
+    """Approves or rejects executing the next plan segment without a model call."""
+
+    name: str
+
+    def judge(self, context: GateContext) -> GateJudgment:
+        """A typed judgment on reusing the next segment."""
+
+
+@runtime_checkable
+class DemoSource(Protocol):
+    """Yields recorded trajectories (our HDF5 store, robomimic HDF5, LeRobot datasets)."""
+
+    name: str
+
+    def trajectories(self) -> Iterator[Any]:
+        """Recorded ``roboicl_core.demos.Trajectory`` objects."""

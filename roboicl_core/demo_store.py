@@ -1,0 +1,331 @@
+"""Demonstrations on disk: record scripted-expert trajectories into HDF5 and read them back.
+
+The file layout follows robomimic so its users recognise it::
+
+    /data                       attrs: env_args (JSON: embodiment, task), total
+    /data/demo_N                attrs: num_samples, task, layout, seed, success, source_id,
+                                       content_sha256, calibration (JSON), provenance (JSON)
+        actions                 (N-1, d_a) executed world-frame increments (row f: obs f -> f+1)
+        targets/<arm>_pose      (N-1, 7) absolute commanded EE targets [x,y,z,qw,qx,qy,qz]
+        targets/<arm>_gripper   (N-1,)   absolute gripper targets
+        obs/<key>               (N, .)   proprioception (``left_ee_pose``, ``arm_joint_state``, ...)
+        obs/<camera>_jpeg       (N,)     per-camera JPEG bytes (variable length)
+
+Every demonstration carries a SHA-256 of its content; a demo whose data no longer matches its hash
+is refused with a message that says how to re-record it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from .demos import Trajectory
+from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState, TaskSpec
+
+
+class DemoIntegrityError(ValueError):
+    """A stored demonstration does not match its content hash."""
+
+
+class DemoStoreError(LookupError):
+    """The store cannot provide what was asked (missing file, too few demonstrations)."""
+
+
+def _calib_to_json(calibration: dict[str, CameraCalibration]) -> str:
+    return json.dumps(
+        {
+            name: {
+                "intrinsics": np.asarray(c.intrinsics, float).tolist(),
+                "camera_to_world": np.asarray(c.camera_to_world, float).tolist(),
+                "width": c.width,
+                "height": c.height,
+            }
+            for name, c in calibration.items()
+        },
+        sort_keys=True,
+    )
+
+
+def _calib_from_json(text: str) -> dict[str, CameraCalibration]:
+    data = json.loads(text or "{}")
+    return {
+        name: CameraCalibration(
+            name, np.asarray(c["intrinsics"]), np.asarray(c["camera_to_world"]), c["width"], c["height"]
+        )
+        for name, c in data.items()
+    }
+
+
+def content_sha256(arrays: dict[str, np.ndarray], frames: dict[str, Sequence[bytes]]) -> str:
+    """Hash of a demonstration's numeric data and JPEG frames, in a fixed key order."""
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(np.asarray(arrays[key], dtype=np.float64))
+        h.update(key.encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    for cam in sorted(frames):
+        h.update(cam.encode())
+        for jpeg in frames[cam]:
+            h.update(len(jpeg).to_bytes(8, "little"))
+            h.update(bytes(jpeg))
+    return h.hexdigest()
+
+
+def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.ndarray]:
+    arrays: dict[str, np.ndarray] = {"actions": np.asarray(traj.actions, dtype=np.float64)}
+    for arm in spec.arms:
+        p = arm.state_prefix
+        arrays[f"obs/{p}arm_joint_state"] = np.stack([s.arms[arm.name].joints for s in traj.states])
+        arrays[f"obs/{p}ee_joint_state"] = np.array([[s.arms[arm.name].gripper] for s in traj.states])
+        arrays[f"obs/{p}ee_pose"] = np.stack([s.arms[arm.name].ee_pose for s in traj.states])
+        if traj.targets is not None:
+            arrays[f"targets/{arm.name}_pose"] = np.stack([t[arm.name].pose for t in traj.targets])
+            arrays[f"targets/{arm.name}_gripper"] = np.array([t[arm.name].gripper for t in traj.targets])
+    return arrays
+
+
+class DemoStore:
+    """One HDF5 file per (embodiment, task) under ``root``."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(os.path.expanduser(str(root)))
+
+    def path(self, embodiment: str, task: str) -> Path:
+        return self.root / embodiment / f"{task}.hdf5"
+
+    def count(self, embodiment: str, task: str) -> int:
+        import h5py
+
+        path = self.path(embodiment, task)
+        if not path.exists():
+            return 0
+        with h5py.File(path, "r") as f:
+            return len(f["data"].keys()) if "data" in f else 0
+
+    def append(self, traj: Trajectory, spec: EmbodimentSpec, provenance: dict[str, Any] | None = None) -> str:
+        """Write one trajectory as the next ``demo_N``; returns its content hash."""
+        import h5py
+
+        path = self.path(traj.embodiment, traj.task)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = _trajectory_arrays(traj, spec)
+        digest = content_sha256(arrays, traj.frames)
+        with h5py.File(path, "a") as f:
+            data = f.require_group("data")
+            data.attrs["env_args"] = json.dumps(
+                {"embodiment": traj.embodiment, "task": traj.task, "action_dim": spec.action_dim,
+                 "control_hz": spec.control_hz, "cameras": list(spec.camera_names),
+                 "action_space": "world_ee_delta"}
+            )
+            name = f"demo_{len(data.keys())}"
+            g = data.create_group(name)
+            for key, arr in arrays.items():
+                g.create_dataset(key, data=arr)
+            vlen = h5py.vlen_dtype(np.uint8)
+            for cam, jpegs in traj.frames.items():
+                ds = g.create_dataset(f"obs/{cam}_jpeg", (len(jpegs),), dtype=vlen)
+                for i, jpeg in enumerate(jpegs):
+                    ds[i] = np.frombuffer(bytes(jpeg), dtype=np.uint8)
+            g.attrs.update(
+                num_samples=len(traj.actions), task=traj.task, layout=traj.layout, seed=traj.seed,
+                success=bool(traj.success), source_id=traj.source_id, content_sha256=digest,
+                calibration=_calib_to_json(traj.calibration),
+                provenance=json.dumps(provenance or {}, default=str),
+                meta=json.dumps(traj.meta or {}, default=str),
+            )
+            data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data.keys()))
+        return digest
+
+    def load(self, embodiment: str, task: str, spec: EmbodimentSpec, count: int | None = None) -> list[Trajectory]:
+        """The first ``count`` demonstrations, each checked against its content hash."""
+        import h5py
+
+        path = self.path(embodiment, task)
+        if not path.exists():
+            raise DemoStoreError(
+                f"no demonstrations for {embodiment}/{task} at {path}; record them with "
+                f"`python -m roboicl_core record embodiment={embodiment} task={task} episodes=N`."
+            )
+        out = []
+        with h5py.File(path, "r") as f:
+            names = sorted(f["data"].keys(), key=lambda n: int(n.split("_")[1]))
+            if count is not None and len(names) < count:
+                raise DemoStoreError(
+                    f"{path} holds {len(names)} demonstrations, {count} requested; record more with "
+                    f"`python -m roboicl_core record embodiment={embodiment} task={task} episodes={count}`."
+                )
+            for name in names[:count]:
+                out.append(_read_demo(f["data"][name], path, name, embodiment, spec))
+        return out
+
+
+def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentSpec) -> Trajectory:
+    arrays: dict[str, np.ndarray] = {}
+    frames: dict[str, list[bytes]] = {}
+
+    def visit(key: str, obj: Any) -> None:
+        if not hasattr(obj, "shape"):
+            return
+        if key.endswith("_jpeg"):
+            frames[key[len("obs/"):-len("_jpeg")]] = [bytes(np.asarray(x, dtype=np.uint8)) for x in obj[()]]
+        else:
+            arrays[key] = np.asarray(obj[()])
+
+    g.visititems(visit)
+    digest = content_sha256(arrays, frames)
+    if digest != g.attrs["content_sha256"]:
+        raise DemoIntegrityError(
+            f"{path}:/data/{name} fails its content hash (stored {g.attrs['content_sha256'][:12]}…, "
+            f"computed {digest[:12]}…): the file was modified or corrupted. Delete {path} and record "
+            f"again (it is re-recorded on first use)."
+        )
+    n = len(arrays[f"obs/{spec.arms[0].state_prefix}ee_pose"])
+    states = [
+        RobotState(
+            {
+                arm.name: ArmState(
+                    joints=arrays[f"obs/{arm.state_prefix}arm_joint_state"][i],
+                    gripper=float(arrays[f"obs/{arm.state_prefix}ee_joint_state"][i][0]),
+                    ee_pose=arrays[f"obs/{arm.state_prefix}ee_pose"][i],
+                )
+                for arm in spec.arms
+            }
+        )
+        for i in range(n)
+    ]
+    targets = None
+    if f"targets/{spec.arms[0].name}_pose" in arrays:
+        targets = [
+            {
+                arm.name: ArmCommand(
+                    arrays[f"targets/{arm.name}_pose"][i], float(arrays[f"targets/{arm.name}_gripper"][i])
+                )
+                for arm in spec.arms
+            }
+            for i in range(len(arrays["actions"]))
+        ]
+    return Trajectory(
+        source_id=str(g.attrs["source_id"]),
+        task=str(g.attrs["task"]),
+        embodiment=embodiment,
+        states=states,
+        actions=arrays["actions"],
+        targets=targets,
+        frames=frames,
+        calibration=_calib_from_json(g.attrs.get("calibration", "{}")),
+        layout=int(g.attrs["layout"]),
+        seed=int(g.attrs["seed"]),
+        success=bool(g.attrs["success"]),
+        meta=json.loads(g.attrs.get("meta", "{}")),
+    )
+
+
+def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int,
+                         step_limit: int | None = None) -> Trajectory:
+    """Run the scripted expert through the core executor one step at a time, rendering every step."""
+    from .execution import Executor
+    from .images import encode_jpeg
+    from .types import ActionChunk
+
+    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    limit = step_limit or task.step_limit
+    obs = embodiment.reset(task, layout, seed)
+    expert = embodiment.expert()
+    expert.reset()
+    executor = Executor(embodiment, spec, 1, tracking_guard=False)
+    states = [obs.state]
+    frames: dict[str, list[bytes]] = {c: [encode_jpeg(obs.images[c])] for c in spec.camera_names}
+    actions: list[np.ndarray] = []
+    targets: list[dict[str, ArmCommand]] = []
+    success = embodiment.progress().success
+    while obs.step < limit and not success:
+        rows = np.asarray(expert.plan(1), dtype=float)[:1]
+        result = executor.execute(ActionChunk(rows, "expert"), obs, max_steps=1)
+        if result.receipt.executed_steps == 0:
+            break  # the expert asked for something the guards refuse: keep what was recorded
+        actions.append(rows[0])
+        targets.append(dict(result.steps[0].commands))
+        obs = embodiment.observe(render=True)
+        states.append(obs.state)
+        for c in spec.camera_names:
+            frames[c].append(encode_jpeg(obs.images[c]))
+        success = embodiment.progress().success
+    source = hashlib.sha256(
+        f"{spec.name}/{task.name}/layout{layout}/seed{seed}/{len(actions)}".encode()
+    ).hexdigest()
+    return Trajectory(
+        source_id=source,
+        task=task.name,
+        embodiment=spec.name,
+        states=states,
+        actions=np.asarray(actions, dtype=float).reshape(-1, spec.action_dim),
+        targets=targets,
+        frames=frames,
+        calibration=embodiment.calibration(),
+        layout=layout,
+        seed=seed,
+        success=bool(success),
+        meta={"score": embodiment.progress().score, "recorder": "scripted_expert"},
+    )
+
+
+def ensure_demonstrations(store: DemoStore, embodiment_factory: Callable[[], Any], task: TaskSpec,
+                          count: int, seed: int = 0, max_attempts: int | None = None,
+                          progress: bool = True) -> None:
+    """Record successful demonstrations until the store holds ``count`` for ``task``."""
+    have = store.count(task.embodiment, task.name)
+    if have >= count:
+        return
+    from tqdm import tqdm
+
+    from .artifacts import provenance as run_provenance
+
+    embodiment = embodiment_factory()
+    attempts = max_attempts or 4 * count
+    bar = tqdm(total=count, initial=have, desc=f"recording {task.name} demonstrations",
+               disable=not progress, unit="demo")
+    try:
+        index = have
+        tried = 0
+        while have < count and tried < attempts:
+            layout = task.demo_layout(index)
+            traj = record_demonstration(embodiment, task, layout, seed)
+            index += 1
+            tried += 1
+            if not traj.success:
+                continue
+            store.append(traj, embodiment.spec, provenance=run_provenance())
+            have += 1
+            bar.update(1)
+    finally:
+        bar.close()
+        embodiment.close()
+    if have < count:
+        raise DemoStoreError(
+            f"the scripted expert succeeded on only {have} of {tried} demonstration layouts of "
+            f"{task.embodiment}/{task.name}; ask for fewer shots or fix the expert."
+        )
+
+
+class HDF5DemoSource:
+    """``DemoSource`` over our own HDF5 store."""
+
+    name = "hdf5"
+
+    def __init__(self, root: str, embodiment: str, task: str, spec: EmbodimentSpec,
+                 count: int | None = None, **_: Any) -> None:
+        self.store = DemoStore(root)
+        self.embodiment, self.task, self.spec, self.count = embodiment, task, spec, count
+
+    def trajectories(self) -> Iterator[Trajectory]:
+        yield from self.store.load(self.embodiment, self.task, self.spec, self.count)
+
+
+SOURCES: dict[str, Callable[..., Any]] = {"hdf5": HDF5DemoSource}

@@ -1,0 +1,200 @@
+"""The suite runner: tasks x layouts for one embodiment, model and context setting; resumable.
+
+Each finished episode is appended to ``results.jsonl`` (one fsynced line) before the next starts,
+so an interrupted run loses at most the episode in flight; rerunning the same command in the same
+run directory skips every episode already recorded with the same settings fingerprint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Callable
+
+from . import plugins
+from .artifacts import EpisodeArtifacts, append_jsonl, atomic_write_json, provenance, read_jsonl
+from .demo_store import DemoStore, ensure_demonstrations
+from .episode import EpisodeResult, EpisodeSettings, run_episode
+from .horizon import resolve_horizon
+from .settings import RunSettings
+from .types import TaskSpec
+
+RESULTS_JSONL = "results.jsonl"
+
+
+def fingerprint(settings: RunSettings) -> str:
+    """Hash of every setting that changes what an episode does (not where it is written)."""
+    keys = {
+        "embodiment": settings.embodiment, "embodiment_options": settings.embodiment_options,
+        "model": settings.model, "model_options": settings.model_options,
+        "memory": settings.memory, "memory_options": settings.memory_options,
+        "gate": settings.gate, "gate_options": settings.gate_options, "shots": settings.shots,
+        "blocks_per_demo": settings.blocks_per_demo, "memory_slots": settings.memory_slots,
+        "horizon": settings.horizon, "image_cap": settings.image_cap,
+        "max_corrections": settings.max_corrections, "step_limit": settings.step_limit,
+    }
+    return hashlib.sha256(json.dumps(keys, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def episode_key(task: str, layout: int, shots: int, seed: int) -> str:
+    return f"{task}-layout{layout}-k{shots}-seed{seed}"
+
+
+def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
+               privileged: bool) -> dict[str, Any]:
+    usage = result.usage
+    return {
+        "key": key,
+        "fingerprint": fp,
+        "task": result.task,
+        "category": result.category,
+        "layout": result.layout,
+        "seed": result.seed,
+        "shots": settings.shots,
+        "blocks_per_demo": settings.blocks_per_demo if settings.shots else 0,
+        "memory_slots": settings.memory_slots,
+        "memory": settings.memory,
+        "gate": settings.gate,
+        "model": settings.model_options.get("name_override") or _model_label(settings),
+        "privileged": privileged,
+        "score": result.score,
+        "stages": result.stages,
+        "success": result.success,
+        "steps": result.steps,
+        "step_limit": result.step_limit,
+        "horizon": result.horizon,
+        "model_calls": result.model_calls,
+        "executed_chunks": result.executed_chunks,
+        "rejected_calls": result.rejected_calls,
+        "safety_holds": result.safety_holds,
+        "tokens_in": usage.input_tokens,
+        "tokens_cached": usage.cached_input_tokens,
+        "tokens_cache_write": usage.cache_write_tokens,
+        "tokens_out": usage.output_tokens,
+        "tokens_reasoning": usage.reasoning_tokens,
+        "tokens_estimated": usage.estimated,
+        "cache_hit_rate": usage.cache_hit_rate,
+        "cost_usd": usage.cost_usd,
+        "failed_attempts": usage.failed_attempts,
+        "api_seconds": round(usage.latency_s, 4),
+        "wall_seconds": round(result.wall_seconds, 3),
+        "cache_hit_per_call": result.cache_hit_rates,
+        "cacheable_share_per_call": result.cacheable_shares,
+        "images_per_request": result.images_per_request,
+        "max_images_per_request": max(result.images_per_request, default=0),
+        "prefix_checks": result.prefix_checks,
+        "prefix_breaks": result.prefix_breaks,
+    }
+
+
+def _model_label(settings: RunSettings) -> str:
+    name = settings.model_options.get("name") if settings.model == "litellm" else None
+    return f"{settings.model}:{name}" if name else settings.model
+
+
+def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
+                embodiment_factory: Callable[[], Any], progress: bool = True) -> Any:
+    """The TRAIN bundle for ``task`` (recording missing demonstrations on first use)."""
+    if settings.shots == 0:
+        return None
+    from .demos import build_train_bundle
+
+    store = DemoStore(settings.demo_store)
+    ensure_demonstrations(store, embodiment_factory, task, settings.shots, seed=settings.seed,
+                          progress=progress)
+    trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
+    method = "terminal_fallback" if task.terminal_fallback else (
+        "gripper_events" if settings.shots >= 3 and settings.extra.get("window_method") == "gripper_events"
+        else settings.extra.get("window_method", "uniform"))
+    return build_train_bundle(trajectories, spec, horizon, settings.blocks_per_demo, method=method)
+
+
+def run_suite(settings: RunSettings, progress: bool = True) -> list[dict[str, Any]]:
+    """Run every (task, layout) episode not yet recorded in the run directory; returns all rows."""
+    from tqdm import tqdm
+
+    from .images import ImageCache
+    from .providers import prefix_is_stable
+
+    registry = plugins.registry()
+    run_dir = Path(settings.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(run_dir / "provenance.json", provenance())
+    fp = fingerprint(settings)
+    results_path = run_dir / RESULTS_JSONL
+    done = {r["key"] for r in read_jsonl(results_path) if r.get("fingerprint") == fp}
+
+    factory = registry.get("embodiment", settings.embodiment)
+    make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731
+    model = registry.get("model", settings.model)(**settings.model_options)
+    selector = registry.get("memory", settings.memory)(**settings.memory_options)
+    privileged = bool(getattr(model, "privileged", False))
+    hook = plugins.hook()
+
+    def before_act(chunk: Any, context: dict) -> str | None:
+        for reason in hook.roboicl_before_act(chunk=chunk, context=context):
+            if reason:
+                return str(reason)
+        return None
+
+    todo = [
+        (task, layout)
+        for task in settings.tasks
+        for layout in settings.layouts
+        if episode_key(task.name, layout, settings.shots, settings.seed) not in done
+    ]
+    rows = [r for r in read_jsonl(results_path) if r.get("fingerprint") == fp]
+    bar = tqdm(total=len(settings.tasks) * len(settings.layouts), initial=len(done),
+               desc="episodes", unit="ep", disable=not progress)
+    embodiment = None
+    cache = ImageCache()
+    trains: dict[str, Any] = {}
+    try:
+        for task, layout in todo:
+            step_limit = settings.step_limit_for(task)
+            horizon = resolve_horizon(settings.horizon, step_limit)
+            if task.name not in trains:
+                spec = None
+                if settings.shots:
+                    if embodiment is None:
+                        embodiment = make_embodiment()
+                    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+                trains[task.name] = build_train(settings, task, spec, horizon, make_embodiment, progress)
+            if embodiment is None:
+                embodiment = make_embodiment()
+            key = episode_key(task.name, layout, settings.shots, settings.seed)
+            recorder = EpisodeArtifacts(run_dir, key, embodiment.spec, video=settings.video)
+            context = {"task": task, "layout": layout, "seed": settings.seed, "run_dir": str(run_dir),
+                       "key": key}
+            hook.roboicl_episode_start(context=context)
+            try:
+                result = run_episode(
+                    embodiment, task, layout, settings.seed, model, selector,
+                    EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
+                                    step_limit=settings.step_limit, image_cap=settings.image_cap,
+                                    max_corrections=settings.max_corrections),
+                    train=trains[task.name], image_cache=cache, recorder=recorder,
+                    before_act=before_act, episode_id=key, prefix_check=prefix_is_stable,
+                )
+            finally:
+                recorder.close()
+            row = result_row(result, settings, key, fp, privileged)
+            append_jsonl(results_path, row)
+            rows.append(row)
+            hook.roboicl_episode_end(context=context, result=row)
+            bar.update(1)
+            mean = sum(r["score"] for r in rows) / len(rows)
+            bar.set_postfix(mean_score=f"{mean:.1f}")
+    finally:
+        bar.close()
+        if embodiment is not None:
+            embodiment.close()
+    return rows
+
+
+def settings_json(settings: RunSettings) -> dict[str, Any]:
+    data = asdict(settings)
+    data["tasks"] = [t.name for t in settings.tasks]
+    return data

@@ -1,0 +1,65 @@
+"""The public plugin API of RoboICL: every hook a plugin may implement.
+
+A plugin is any module or object with functions named like these hooks and decorated with
+``roboicl_core.hookimpl``. Registration hooks receive a ``register`` callback (as in simonw/llm):
+call it once per thing you contribute. Built-in plugins use exactly the same hooks.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("roboicl")
+hookimpl = pluggy.HookimplMarker("roboicl")
+
+
+@hookspec
+def roboicl_register_embodiments(register: Callable[..., None]) -> None:
+    """Register embodiment factories: ``register(name, factory)``; ``factory(**config) -> Embodiment``."""
+
+
+@hookspec
+def roboicl_register_tasks(register: Callable[..., None]) -> None:
+    """Register tasks: ``register(task_spec)`` with a ``roboicl_core.types.TaskSpec`` naming its embodiment."""
+
+
+@hookspec
+def roboicl_register_models(register: Callable[..., None]) -> None:
+    """Register model backends: ``register(name, factory)``; ``factory(**config) -> ModelBackend``."""
+
+
+@hookspec
+def roboicl_register_memory_selectors(register: Callable[..., None]) -> None:
+    """Register memory selectors: ``register(name, factory)``; ``factory(**config) -> MemorySelector``."""
+
+
+@hookspec
+def roboicl_register_gates(register: Callable[..., None]) -> None:
+    """Register action-reuse gates: ``register(name, factory)``; ``factory(**config) -> Gate``."""
+
+
+@hookspec
+def roboicl_register_demo_sources(register: Callable[..., None]) -> None:
+    """Register demonstration sources: ``register(name, factory)``; ``factory(**config) -> DemoSource``."""
+
+
+@hookspec
+def roboicl_config_searchpath() -> list[str] | str | None:
+    """Hydra config search paths this plugin contributes (``pkg://mypackage.conf`` or ``file://...``)."""
+
+
+@hookspec
+def roboicl_before_act(chunk: Any, context: Any) -> str | None:
+    """Veto seam before a chunk executes: return a reason to reject it (the model sees it), else None."""
+
+
+@hookspec
+def roboicl_episode_start(context: Any) -> None:
+    """Observer: an episode is about to run (context: task, layout, seed, run directory)."""
+
+
+@hookspec
+def roboicl_episode_end(context: Any, result: Any) -> None:
+    """Observer: an episode finished with ``result`` (its per-episode result record)."""

@@ -1,0 +1,237 @@
+"""Tables and figures from a run directory's ``results.jsonl``.
+
+Overall is the unweighted mean of task means (the paper's definition), not the mean of episodes.
+``write_reports(run_dir)`` is what the ``report`` command calls, so a summary can always be rebuilt
+from files alone.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from .artifacts import atomic_write_json, atomic_write_text, read_jsonl
+from .types import TASK_CATEGORIES
+
+CSV_COLUMNS = [
+    "task", "category", "layout", "seed", "shots", "blocks_per_demo", "memory_slots", "memory",
+    "gate", "model", "privileged", "score", "success", "steps", "step_limit", "horizon",
+    "model_calls", "executed_chunks", "rejected_calls", "safety_holds", "tokens_in", "tokens_cached",
+    "tokens_out", "tokens_estimated", "cache_hit_rate", "cost_usd", "api_seconds", "wall_seconds",
+    "max_images_per_request", "prefix_checks", "prefix_breaks", "stages",
+]
+
+
+def _mean(values: Iterable[float]) -> float | None:
+    values = [v for v in values if v is not None]
+    return sum(values) / len(values) if values else None
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Task means, category means and Overall (unweighted mean of task means) plus resources."""
+    by_task: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        by_task[r["task"]].append(r)
+    tasks = {}
+    for name, rs in sorted(by_task.items()):
+        tasks[name] = {
+            "category": rs[0]["category"],
+            "episodes": len(rs),
+            "mean_score": _mean(r["score"] for r in rs),
+            "success_rate": _mean(1.0 if r["success"] else 0.0 for r in rs),
+            "mean_steps": _mean(r["steps"] for r in rs),
+            "mean_model_calls": _mean(r["model_calls"] for r in rs),
+            "mean_tokens_in": _mean(r["tokens_in"] for r in rs),
+            "mean_tokens_cached": _mean(r["tokens_cached"] for r in rs),
+            "mean_tokens_out": _mean(r["tokens_out"] for r in rs),
+            "mean_api_seconds": _mean(r["api_seconds"] for r in rs),
+            "mean_wall_seconds": _mean(r["wall_seconds"] for r in rs),
+        }
+    categories = {}
+    for cat in [*TASK_CATEGORIES, *sorted({t["category"] for t in tasks.values()} - set(TASK_CATEGORIES))]:
+        means = [t["mean_score"] for t in tasks.values() if t["category"] == cat]
+        if means:
+            categories[cat] = _mean(means)
+    total_in = sum(r["tokens_in"] for r in rows)
+    total_cached = sum(r["tokens_cached"] for r in rows)
+    return {
+        "episodes": len(rows),
+        "tasks": tasks,
+        "categories": categories,
+        "overall": _mean(t["mean_score"] for t in tasks.values()),
+        "resources": {
+            "model_calls": sum(r["model_calls"] for r in rows),
+            "tokens_in": total_in,
+            "tokens_cached": total_cached,
+            "tokens_out": sum(r["tokens_out"] for r in rows),
+            "cache_hit_rate": total_cached / total_in if total_in else None,
+            "tokens_estimated": any(r.get("tokens_estimated") for r in rows),
+            "api_seconds": sum(r["api_seconds"] for r in rows),
+            "wall_seconds": sum(r["wall_seconds"] for r in rows),
+            "cost_usd": sum(r["cost_usd"] for r in rows if r.get("cost_usd") is not None) or None,
+            "prefix_checks": sum(r.get("prefix_checks", 0) for r in rows),
+            "prefix_breaks": sum(r.get("prefix_breaks", 0) for r in rows),
+        },
+        "privileged": any(r.get("privileged") for r in rows),
+    }
+
+
+def _f(x: Any, digits: int = 1) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}f}"
+    return str(x)
+
+
+def episode_table(rows: Sequence[dict[str, Any]]) -> str:
+    head = "| task | layout | score | success | steps | calls | tokens in (cached) | wall s |\n"
+    head += "|---|---:|---:|:---:|---:|---:|---:|---:|\n"
+    lines = [
+        f"| {r['task']} | {r['layout']} | {_f(float(r['score']))} | {'yes' if r['success'] else 'no'} | "
+        f"{r['steps']} | {r['model_calls']} | {r['tokens_in']} ({r['tokens_cached']}) | "
+        f"{_f(r['wall_seconds'])} |"
+        for r in sorted(rows, key=lambda r: (r["task"], r["layout"]))
+    ]
+    return head + "\n".join(lines) + "\n"
+
+
+def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "RoboICL run") -> str:
+    s = summarise(rows)
+    out = io.StringIO()
+    out.write(f"# {title}\n\n")
+    if not rows:
+        out.write("No finished episodes yet.\n")
+        return out.getvalue()
+    models = sorted({r["model"] for r in rows})
+    out.write(f"Model: {', '.join(models)}; shots: {sorted({r['shots'] for r in rows})}; "
+              f"memory: {sorted({r['memory'] for r in rows})}; episodes: {s['episodes']}\n\n")
+    if s["privileged"]:
+        out.write("**Privileged:** the scripted model reads simulator state a VLM never sees; its "
+                  "scores measure the harness, not a policy.\n\n")
+    out.write(f"**Overall (unweighted mean of task means): {_f(s['overall'])}**\n\n")
+    out.write("| task | category | episodes | mean score | success rate | mean calls | mean steps |\n")
+    out.write("|---|---|---:|---:|---:|---:|---:|\n")
+    for name, t in s["tasks"].items():
+        out.write(f"| {name} | {t['category']} | {t['episodes']} | {_f(t['mean_score'])} | "
+                  f"{_f(t['success_rate'], 2)} | {_f(t['mean_model_calls'])} | {_f(t['mean_steps'])} |\n")
+    out.write("\n| category | mean of task means |\n|---|---:|\n")
+    for cat, v in s["categories"].items():
+        out.write(f"| {cat} | {_f(v)} |\n")
+    res = s["resources"]
+    est = " (estimated)" if res["tokens_estimated"] else ""
+    out.write("\n## Resources\n\n| model calls | tokens in | cached | out | cache hit | API s | wall s |"
+              " cost USD |\n|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    out.write(f"| {res['model_calls']} | {res['tokens_in']}{est} | {res['tokens_cached']} | "
+              f"{res['tokens_out']} | {_f(res['cache_hit_rate'], 3)} | {_f(res['api_seconds'], 2)} | "
+              f"{_f(res['wall_seconds'], 1)} | {_f(res['cost_usd'], 4)} |\n")
+    out.write(f"\nCache-prefix verification: {res['prefix_checks']} consecutive request pairs checked, "
+              f"{res['prefix_breaks']} breaks.\n")
+    out.write("\n## Episodes\n\n")
+    out.write(episode_table(rows))
+    return out.getvalue()
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({**r, "stages": ";".join(r.get("stages", []))})
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_plots(run_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
+    """PNG figures: scores by task and category, cache hit per call index, calls per episode."""
+    if not rows:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = summarise(rows)
+    paths = []
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [3, 2]})
+    names = list(s["tasks"])
+    axes[0].bar(names, [s["tasks"][n]["mean_score"] for n in names], color="#4C72B0")
+    axes[0].set_ylim(0, 100)
+    axes[0].set_ylabel("mean score")
+    axes[0].set_title("Score by task")
+    axes[0].tick_params(axis="x", rotation=30)
+    cats = list(s["categories"])
+    axes[1].bar(cats, [s["categories"][c] for c in cats], color="#55A868")
+    axes[1].set_ylim(0, 100)
+    axes[1].set_title(f"By category (Overall {_f(s['overall'])})")
+    fig.tight_layout()
+    paths.append(run_dir / "scores.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    by_index: dict[int, list[float]] = defaultdict(list)
+    for r in rows:
+        for i, h in enumerate(r.get("cache_hit_per_call") or []):
+            if h is not None:
+                by_index[i].append(h)
+    if by_index:
+        xs = sorted(by_index)
+        axes[0].plot(xs, [_mean(by_index[i]) for i in xs], marker=".", color="#C44E52")
+    axes[0].set_ylim(0, 1.05)
+    axes[0].set_xlabel("call index within episode")
+    axes[0].set_ylabel("cached share of input tokens")
+    est = " (estimated)" if s["resources"]["tokens_estimated"] else ""
+    axes[0].set_title("Cache hit rate per call" + est)
+    labels = [f"{r['task']}/{r['layout']}" for r in rows]
+    axes[1].bar(range(len(rows)), [r["model_calls"] for r in rows], color="#8172B2")
+    axes[1].set_xticks(range(len(rows)), labels, rotation=45, ha="right", fontsize=7)
+    axes[1].set_ylabel("model calls")
+    axes[1].set_title("Calls per episode")
+    fig.tight_layout()
+    paths.append(run_dir / "calls.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def write_reports(run_dir: str | Path, plots: bool = True) -> dict[str, Any]:
+    """Rebuild results.json, results.csv, summary.md (and plots) from results.jsonl."""
+    run_dir = Path(run_dir)
+    rows = read_jsonl(run_dir / "results.jsonl")
+    summary = summarise(rows)
+    atomic_write_json(run_dir / "results.json", {"summary": summary, "episodes": rows})
+    write_csv(run_dir / "results.csv", rows)
+    atomic_write_text(run_dir / "summary.md", summary_markdown(rows, title=f"RoboICL run {run_dir.name}"))
+    if plots:
+        write_plots(run_dir, rows)
+    return summary
+
+
+def load_results(run_dir: str | Path) -> list[dict[str, Any]]:
+    return read_jsonl(Path(run_dir) / "results.jsonl")
+
+
+def console_summary(rows: Sequence[dict[str, Any]]) -> str:
+    """A short plain-text table for the terminal."""
+    s = summarise(rows)
+    lines = [f"{'task':<22} {'layout':>6} {'score':>6} {'calls':>6} {'tokens':>9} {'wall s':>7}"]
+    for r in sorted(rows, key=lambda r: (r["task"], r["layout"])):
+        lines.append(f"{r['task']:<22} {r['layout']:>6} {r['score']:>6.1f} {r['model_calls']:>6} "
+                     f"{r['tokens_in']:>9} {r['wall_seconds']:>7.1f}")
+    for name, t in s["tasks"].items():
+        lines.append(f"task mean {name}: {_f(t['mean_score'])} (success rate {_f(t['success_rate'], 2)})")
+    lines.append(f"Overall (mean of task means): {_f(s['overall'])}")
+    est = " (estimated)" if s["resources"]["tokens_estimated"] else ""
+    lines.append(f"model calls {s['resources']['model_calls']}, tokens in {s['resources']['tokens_in']}{est}, "
+                 f"wall {s['resources']['wall_seconds']:.1f} s")
+    if s["privileged"]:
+        lines.append("note: model=scripted is privileged (reads simulator state); it tests the harness.")
+    return "\n".join(lines)
+
+
+def dumps(data: Any) -> str:
+    return json.dumps(data, indent=2)

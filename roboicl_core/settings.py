@@ -1,0 +1,185 @@
+"""Resolve a composed Hydra config into checked run settings, before any simulator or model starts.
+
+Every user mistake that can be seen from the config alone (unknown plugin names, an impossible
+image budget, a horizon the tool schema cannot hold, a nonsensical knob) fails here with one message
+that names the fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from .plugins import Registry, UnknownPluginError
+from .types import TaskSpec
+
+MAX_HORIZON = 50
+"""Largest H the act tool schema accepts (rows per call)."""
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run; the message says which knob to change."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    command: str
+    embodiment: str
+    embodiment_options: dict[str, Any]
+    tasks: tuple[TaskSpec, ...]
+    model: str
+    model_options: dict[str, Any]
+    memory: str
+    memory_options: dict[str, Any]
+    gate: str
+    gate_options: dict[str, Any]
+    shots: int
+    blocks_per_demo: int
+    memory_slots: int
+    horizon: int | str
+    layouts: tuple[int, ...]
+    seed: int
+    image_cap: int
+    max_corrections: int
+    episodes: int
+    step_limit: int | None
+    demo_store: str
+    run_dir: str
+    video: bool
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def step_limit_for(self, task: TaskSpec) -> int:
+        return self.step_limit or task.step_limit
+
+
+def auto_blocks(shots: int) -> int:
+    """J per demonstration: the paper's one-shot setting (12) or its shot-scaling setting (5)."""
+    return 12 if shots <= 1 else 5
+
+
+def auto_slots(shots: int) -> int:
+    """B LIVE slots: zero-shot 25, one-shot 12, shot scaling 5 (paper §4)."""
+    if shots == 0:
+        return 25
+    return 12 if shots == 1 else 5
+
+
+def _options(node: Mapping[str, Any] | None) -> tuple[str, dict[str, Any]]:
+    data = dict(node or {})
+    name = data.pop("name", None)
+    return name, data
+
+
+def _int(cfg: Mapping[str, Any], key: str, minimum: int) -> int:
+    value = cfg.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{key}={value!r} is not valid; set {key} to an integer >= {minimum}.")
+    return value
+
+
+def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
+    """Check names and knobs of a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
+    emb_name, emb_opts = _options(cfg.get("embodiment"))
+    if not emb_name:
+        raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
+    registry.get("embodiment", emb_name)
+    default_task = emb_opts.pop("default_task", None)
+
+    task_node = cfg.get("task")
+    if isinstance(task_node, Mapping):
+        task_names = [task_node.get("name")]
+        task_emb = task_node.get("embodiment")
+        if task_emb and task_emb != emb_name:
+            raise ConfigError(
+                f"task {task_names[0]!r} belongs to embodiment {task_emb!r}, not {emb_name!r}; "
+                f"pass embodiment={task_emb} or pick a task of {emb_name!r}."
+            )
+    elif isinstance(task_node, str):
+        task_names = [t.strip() for t in task_node.split(",") if t.strip()]
+    elif task_node is None:
+        task_names = [default_task] if default_task else []
+    else:
+        task_names = list(task_node)
+    if task_names == ["all"]:
+        tasks = tuple(sorted(registry.tasks_for(emb_name), key=lambda t: t.name))
+    else:
+        if not task_names or not all(task_names):
+            raise ConfigError(f"no task selected for {emb_name!r}; pass task=<name>.")
+        tasks = tuple(registry.task(emb_name, n) for n in task_names)
+
+    model_name, model_opts = _options(cfg.get("model"))
+    registry.get("model", model_name or "?")
+    memory_name, memory_opts = _options(cfg.get("memory"))
+    registry.get("memory", memory_name or "?")
+    gate_name, gate_opts = _options(cfg.get("gate"))
+    registry.get("gate", gate_name or "none")
+
+    shots = _int(cfg, "shots", 0)
+    j = cfg.get("blocks_per_demo", "auto")
+    b = cfg.get("memory_slots", "auto")
+    blocks = auto_blocks(shots) if j in ("auto", None) else j
+    slots = auto_slots(shots) if b in ("auto", None) else b
+    for key, value in (("blocks_per_demo", blocks), ("memory_slots", slots)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"{key}={value!r} is not valid; use auto or an integer >= 1.")
+
+    horizon = cfg.get("horizon", "auto")
+    if horizon not in ("auto", None):
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ConfigError(f"horizon={horizon!r} is not valid; use auto or an integer >= 1.")
+        if horizon > MAX_HORIZON:
+            raise ConfigError(
+                f"horizon={horizon} is above the act tool's limit of {MAX_HORIZON} rows per call; "
+                f"use horizon<={MAX_HORIZON} or horizon=auto."
+            )
+
+    layouts_cfg = cfg.get("layouts", 1)
+    if isinstance(layouts_cfg, int) and not isinstance(layouts_cfg, bool):
+        if layouts_cfg < 1:
+            raise ConfigError(f"layouts={layouts_cfg} is not valid; use a count >= 1 or a list like [0,3].")
+        layouts = tuple(range(layouts_cfg))
+    else:
+        layouts = tuple(int(x) for x in layouts_cfg)
+
+    step_limit = cfg.get("step_limit")
+    if step_limit is not None and (not isinstance(step_limit, int) or step_limit < 1):
+        raise ConfigError(f"step_limit={step_limit!r} is not valid; use null or an integer >= 1.")
+
+    command = cfg.get("command", "run")
+    if command not in ("run", "record"):
+        raise ConfigError(f"command={command!r} is not valid; use run or record.")
+
+    known = {
+        "embodiment", "task", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
+        "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
+        "step_limit", "demo_store", "run_dir", "video",
+    }
+    return RunSettings(
+        command=command,
+        embodiment=emb_name,
+        embodiment_options=emb_opts,
+        tasks=tasks,
+        model=model_name,
+        model_options=model_opts,
+        memory=memory_name,
+        memory_options=memory_opts,
+        gate=gate_name or "none",
+        gate_options=gate_opts,
+        shots=shots,
+        blocks_per_demo=blocks,
+        memory_slots=slots,
+        horizon=horizon if horizon is not None else "auto",
+        layouts=layouts,
+        seed=int(cfg.get("seed", 0)),
+        image_cap=_int(cfg, "image_cap", 1),
+        max_corrections=_int(cfg, "max_corrections", 0),
+        episodes=_int(cfg, "episodes", 1),
+        step_limit=step_limit,
+        demo_store=str(cfg.get("demo_store")),
+        run_dir=str(cfg.get("run_dir", ".")),
+        video=bool(cfg.get("video", True)),
+        extra={k: v for k, v in cfg.items() if k not in known},
+    )
+
+
+__all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots", "UnknownPluginError"]

@@ -1,0 +1,564 @@
+"""Plain data types shared by every layer of RoboICL.
+
+Floor 1 of the core: no simulator, no provider, no I/O. Everything here is a dataclass (or a small
+enum of strings) so that plugins can build, compare and serialise these values without importing
+anything else from the core.
+
+Conventions used throughout:
+
+* positions in metres, world frame (the embodiment's environment origin, world-aligned axes);
+* quaternions ``[w, x, y, z]``; an EE pose is ``[x, y, z, qw, qx, qy, qz]`` (7 numbers);
+* rotation increments are world-frame rotation vectors (axis * angle, radians);
+* gripper values are absolute normalised targets: ``1`` fully open, ``0`` fully closed;
+* step indices count control steps from the start of the episode; an executed interval ``[s, e]``
+  means the robot was observed at ``s`` and at ``e`` with ``e - s`` steps executed in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal, Mapping
+
+import numpy as np
+
+#: Width of one arm's block in an action row: ``[dx, dy, dz, rx, ry, rz, gripper]``.
+ARM_ACTION_WIDTH = 7
+
+TaskCategory = Literal["Open", "Memory", "Precision", "Long-Horizon"]
+TASK_CATEGORIES: tuple[str, ...] = ("Open", "Memory", "Precision", "Long-Horizon")
+
+
+# --------------------------------------------------------------------------------------------------
+# Embodiment description
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One controlled arm: its name, joints, controlled frame and state-key prefix."""
+
+    name: str
+    """Short arm name used in receipts and guard events (``left``, ``right`` or ``arm``)."""
+    joint_names: tuple[str, ...]
+    """Names of the arm joints the IK moves, root to tip (grippers excluded)."""
+    controlled_frame: str
+    """The body or frame whose pose the EE increments move (e.g. ``gripper_link`` = link 6)."""
+    state_prefix: str = ""
+    """Prefix of this arm's proprioception keys (``left_`` gives ``left_ee_pose``)."""
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera the model sees."""
+
+    name: str
+    width: int = 640
+    height: int = 480
+    role: str = ""
+    """What the camera shows, in words the instructions can quote (``left wrist``, ``head``)."""
+
+
+@dataclass(frozen=True)
+class EmbodimentSpec:
+    """Everything about a robot that the request builder and the executor need to know."""
+
+    name: str
+    description: str
+    """One paragraph the model reads: what the robot is and how it is laid out."""
+    arms: tuple[ArmSpec, ...]
+    cameras: tuple[CameraSpec, ...]
+    """Cameras in mosaic order, left to right."""
+    control_hz: float = 25.0
+    max_translation_m: float = 0.03
+    """Per-step, per-arm bound on the norm of the translation increment."""
+    max_rotation_rad: float = 0.15
+    """Per-step, per-arm bound on the norm of the rotation-vector increment."""
+    max_joint_step_rad: float = 0.15
+    """Joint-continuity guard limit (against observed joints and the previous accepted target)."""
+    head_camera: str | None = None
+    """Camera whose calibration block the model receives (``None``: no calibration block)."""
+    frame_description: str = (
+        "world frame: positions relative to the environment origin, world-aligned axes, metres"
+    )
+    workspace_low: tuple[float, float, float] | None = None
+    """Optional axis-aligned workspace box for EE targets (safety check), lower corner."""
+    workspace_high: tuple[float, float, float] | None = None
+
+    @property
+    def action_dim(self) -> int:
+        """d_a: the width of one action row."""
+        return ARM_ACTION_WIDTH * len(self.arms)
+
+    @property
+    def arm_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.arms)
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+    def arm_slice(self, index: int) -> slice:
+        """Columns of arm ``index`` in an action row."""
+        return slice(ARM_ACTION_WIDTH * index, ARM_ACTION_WIDTH * (index + 1))
+
+    def with_bounds(
+        self, max_translation_m: float | None = None, max_rotation_rad: float | None = None
+    ) -> "EmbodimentSpec":
+        """A copy with per-task overrides of the per-step bounds."""
+        from dataclasses import replace
+
+        return replace(
+            self,
+            max_translation_m=self.max_translation_m if max_translation_m is None else max_translation_m,
+            max_rotation_rad=self.max_rotation_rad if max_rotation_rad is None else max_rotation_rad,
+        )
+
+
+# --------------------------------------------------------------------------------------------------
+# Tasks
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One scored stage of a task; stages are ordered and the score is the highest reached."""
+
+    name: str
+    score: float
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """The public, model-visible description of a task plus its scoring stages.
+
+    The predicates that decide which stage is reached live with the embodiment (they need
+    privileged simulator state); this record is what every layer may read.
+    """
+
+    name: str
+    embodiment: str
+    category: str
+    instruction: str
+    description: str
+    """The public task description shown to the model (``OFFICIAL DESCRIPTION``)."""
+    stages: tuple[Stage, ...]
+    step_limit: int
+    comment: str = ""
+    max_translation_m: float | None = None
+    """Per-task override of the per-step translation bound (``None``: the embodiment's)."""
+    max_rotation_rad: float | None = None
+    terminal_fallback: bool = False
+    """Select demonstration windows with the terminal-fallback rule."""
+    demo_layout_offset: int = 10_000
+    """Demonstration layouts are ``demo_layout_offset + i``, disjoint from evaluation layouts ``i``."""
+
+    @property
+    def rubric(self) -> str:
+        """Scoring rubric text: one ``- Score N: condition`` line per stage."""
+        lines = [f"- Score {_fmt_score(s.score)}: {s.description or s.name}" for s in self.stages]
+        return "\n".join(lines)
+
+    def demo_layout(self, index: int) -> int:
+        return self.demo_layout_offset + index
+
+
+def _fmt_score(score: float) -> str:
+    return str(int(score)) if float(score).is_integer() else f"{score:g}"
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Privileged task progress: never reaches the model."""
+
+    score: float
+    stages: tuple[str, ...]
+    """Names of the stages reached so far, in task order."""
+    success: bool
+
+
+# --------------------------------------------------------------------------------------------------
+# Robot state and observations
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """Proprioception of one arm."""
+
+    joints: np.ndarray
+    """Joint positions (radians), root to tip, the arm's ``joint_names`` order."""
+    gripper: float
+    """The previous normalised gripper command (not the measured aperture)."""
+    ee_pose: np.ndarray
+    """Controlled-frame pose ``[x, y, z, qw, qx, qy, qz]``, world frame."""
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Whitelisted proprioception of the whole robot, keyed by arm name."""
+
+    arms: Mapping[str, ArmState]
+
+    def to_json(self, spec: EmbodimentSpec, ndigits: int = 6) -> dict[str, list[float]]:
+        """The ``robot_state`` object of an observation record, keys in arm then field order."""
+        out: dict[str, list[float]] = {}
+        for arm in spec.arms:
+            st = self.arms[arm.name]
+            p = arm.state_prefix
+            out[f"{p}arm_joint_state"] = _round_list(st.joints, ndigits)
+            out[f"{p}ee_joint_state"] = _round_list([st.gripper], ndigits)
+            out[f"{p}ee_pose"] = _round_list(st.ee_pose, ndigits)
+        return out
+
+
+def _round_list(values: Any, ndigits: int) -> list[float]:
+    return [round(float(v), ndigits) for v in np.asarray(values, dtype=float).ravel()]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the robot perceives at one decision point: state, step and (optionally) RGB images.
+
+    ``images`` maps camera name to an ``HxWx3`` uint8 RGB array; it is empty when the
+    observation was taken without rendering (between decision points).
+    """
+
+    step: int
+    state: RobotState
+    images: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def has_images(self) -> bool:
+        return bool(self.images)
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """Pinhole intrinsics and camera-to-world extrinsics of one camera.
+
+    ``camera_to_world`` maps camera axes in the OpenGL convention (+X right, +Y up, -Z forward)
+    into the world frame; ``intrinsics`` is the 3x3 K for the delivered image size.
+    """
+
+    camera: str
+    intrinsics: np.ndarray
+    camera_to_world: np.ndarray
+    width: int
+    height: int
+
+
+# --------------------------------------------------------------------------------------------------
+# Actions, IK and execution
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ActCall:
+    """One ``act`` tool call as the model sent it (arguments kept verbatim)."""
+
+    call_id: str
+    arguments: str
+    """The raw JSON argument string."""
+    reasoning: tuple[Any, ...] = ()
+    """Opaque provider reasoning items replayed unchanged in later requests."""
+
+
+@dataclass(frozen=True)
+class ActionChunk:
+    """A validated ``act`` call: ``H x d_a`` increments and the execution note."""
+
+    rows: np.ndarray
+    note: str
+    call_id: str = ""
+
+
+@dataclass(frozen=True)
+class ArmCommand:
+    """The absolute target of one arm for one step."""
+
+    pose: np.ndarray
+    """``[x, y, z, qw, qx, qy, qz]``, world frame, normalised quaternion."""
+    gripper: float
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one inverse-kinematics solve for one arm."""
+
+    q: np.ndarray
+    success: bool
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int = 0
+
+
+@dataclass(frozen=True)
+class GuardEvent:
+    """A controller event the model sees in its receipt (rejection, interruption, veto, hold)."""
+
+    type: str
+    payload: Mapping[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"type": self.type, **dict(self.payload)}
+
+
+@dataclass
+class ExecutionReceipt:
+    """The result of executing (a prefix of) one action chunk, in the grammar's field order.
+
+    ``to_json()`` gives the LIVE receipt the model reads (REFERENCE_SPEC §2.3); TRAIN receipts
+    set ``source="TRAIN"`` and carry ``result_state``.
+    """
+
+    start_step: int
+    end_step: int
+    predicted_steps: int
+    dispatched_steps: int
+    executed_steps: int
+    ledger_sha256: str
+    last_submitted_command: dict[str, Any]
+    latest_tracking: dict[str, Any]
+    controller_events: list[dict[str, Any]] | None
+    sampled_steps: list[int]
+    terminal: bool | None = False
+    source: str = "LIVE"
+    result_state: dict[str, Any] | None = None
+    reused_steps: int = 0
+    """Steps executed from an earlier plan without a new model call (action-reuse gate)."""
+    gate_votes: list[dict[str, Any]] = field(default_factory=list)
+
+    SUCCESS_TEXT = "not supplied to policy; infer progress from RGB only"
+
+    @property
+    def unexecuted_steps(self) -> int:
+        return self.predicted_steps - self.executed_steps
+
+    @property
+    def executed_indices(self) -> list[int]:
+        return [0, self.executed_steps - 1] if self.executed_steps > 0 else []
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        if self.source == "TRAIN":
+            out["source"] = "TRAIN"
+        out["executed_step_interval"] = [self.start_step, self.end_step]
+        out["predicted_steps"] = self.predicted_steps
+        out["dispatched_steps"] = self.dispatched_steps
+        out["executed_steps"] = self.executed_steps
+        out["unexecuted_steps"] = self.unexecuted_steps
+        out["executed_prediction_indices_inclusive"] = self.executed_indices
+        out["executed_command_ledger_sha256"] = self.ledger_sha256
+        out["last_submitted_command"] = self.last_submitted_command
+        out["latest_tracking"] = self.latest_tracking
+        if self.source == "TRAIN":
+            out["result_state"] = self.result_state
+            out["controller_events"] = None
+            out["sampled_steps"] = self.sampled_steps
+            out["terminal"] = None
+            out["success"] = None
+            return out
+        out["controller_events"] = self.controller_events or []
+        if self.reused_steps:
+            out["reused_steps"] = self.reused_steps
+            out["gate_votes"] = self.gate_votes
+        out["sampled_steps"] = self.sampled_steps
+        out["terminal"] = bool(self.terminal)
+        out["success"] = self.SUCCESS_TEXT
+        return out
+
+
+@dataclass(frozen=True)
+class InvalidActionReceipt:
+    """Zero-step receipt for an ``act`` call that failed parsing or validation."""
+
+    observation_step: int
+    detail: str
+    error: str = "invalid_action_tensor"
+    recovery: str = (
+        "No motion occurred. Correct the tensor from the SAME latest observation; "
+        "do not compensate for unexecuted motion."
+    )
+
+    executed_steps = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "executed": False,
+            "executed_steps": 0,
+            "observation_step": self.observation_step,
+            "error": self.error,
+            "detail": self.detail[:500],
+            "recovery": self.recovery,
+        }
+
+
+# --------------------------------------------------------------------------------------------------
+# Memory records
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Exchange:
+    """One model call and the receipt it produced (tool call + tool result)."""
+
+    call: ActCall
+    receipt: Mapping[str, Any]
+    """The receipt JSON the model saw as the tool result."""
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """A committed LIVE interaction: start observation, exchanges, receipt and end observation.
+
+    Only positive-length transitions (``end_step > start_step``) are committed; earlier zero-step
+    exchanges from the same observation are kept in ``exchanges`` before the executing one.
+    """
+
+    start_step: int
+    end_step: int
+    exchanges: tuple[Exchange, ...]
+    start_observation: Observation
+    end_observation: Observation
+    execution_note: str
+    predicted_steps: int
+    executed_steps: int
+    controller_interrupted: bool = False
+    local_safety_hold: bool = False
+    notices: tuple[str, ...] = ()
+    """User-visible text notices produced with this interaction (e.g. a safety-hold notice)."""
+
+    def summary(self) -> dict[str, Any]:
+        """Execution metadata kept when the interaction is folded into a gap."""
+        out: dict[str, Any] = {
+            "executed_steps": self.executed_steps,
+            "predicted_steps": self.predicted_steps,
+            "discarded_prediction_steps": self.predicted_steps - self.executed_steps,
+            "execution_note": self.execution_note,
+            "controller_interrupted": self.controller_interrupted,
+        }
+        if self.local_safety_hold:
+            out["local_safety_hold"] = True
+        return out
+
+
+GAP_NOTICE = (
+    "Intermediate actions and observations are not shown. "
+    "Do not infer continuity or task success across this gap."
+)
+GAP_SUMMARY_SCOPE = (
+    "Reported action intent or execution metadata; not verified visual outcome or task success."
+)
+
+
+@dataclass(frozen=True)
+class TrajectoryGap:
+    """An explicit record of omitted history, ``[start, end)`` in steps (or ``[None, None]``)."""
+
+    source: str
+    reason: str
+    start: int | None
+    end: int | None
+    episode_id: str | None = None
+    chunks: tuple[Mapping[str, Any], ...] = ()
+    """Summaries of the omitted chunks (LIVE), with their verbatim execution notes."""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "source": self.source,
+            "reason": self.reason,
+            "omitted_action_interval": [self.start, self.end],
+            "interval_convention": "[start,end)",
+            "notice": GAP_NOTICE,
+        }
+        if self.episode_id is not None:
+            out["episode_id"] = self.episode_id
+        if self.chunks:
+            out["summary"] = {"chunks": [dict(c) for c in self.chunks]}
+            out["summary_scope"] = GAP_SUMMARY_SCOPE
+        return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Model replies and accounting
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Usage:
+    """Provider-neutral token, time and cost accounting for one or more model calls."""
+
+    input_tokens: int = 0
+    cached_input_tokens: int = 0
+    cache_write_tokens: int = 0
+    output_tokens: int = 0
+    reasoning_tokens: int = 0
+    latency_s: float = 0.0
+    cost_usd: float | None = None
+    calls: int = 0
+    failed_attempts: int = 0
+    estimated: bool = False
+    """True when token counts are estimates (offline models), not provider figures."""
+
+    @property
+    def cache_hit_rate(self) -> float | None:
+        """Realised cached share of input tokens (``None`` without input)."""
+        return self.cached_input_tokens / self.input_tokens if self.input_tokens else None
+
+    def __iadd__(self, other: "Usage") -> "Usage":
+        self.input_tokens += other.input_tokens
+        self.cached_input_tokens += other.cached_input_tokens
+        self.cache_write_tokens += other.cache_write_tokens
+        self.output_tokens += other.output_tokens
+        self.reasoning_tokens += other.reasoning_tokens
+        self.latency_s += other.latency_s
+        if other.cost_usd is not None:
+            self.cost_usd = (self.cost_usd or 0.0) + other.cost_usd
+        self.calls += other.calls
+        self.failed_attempts += other.failed_attempts
+        self.estimated = self.estimated or other.estimated
+        return self
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "input_tokens": self.input_tokens,
+            "cached_input_tokens": self.cached_input_tokens,
+            "cache_write_tokens": self.cache_write_tokens,
+            "output_tokens": self.output_tokens,
+            "reasoning_tokens": self.reasoning_tokens,
+            "latency_s": round(self.latency_s, 6),
+            "cost_usd": self.cost_usd,
+            "calls": self.calls,
+            "failed_attempts": self.failed_attempts,
+            "cache_hit_rate": self.cache_hit_rate,
+            "estimated": self.estimated,
+        }
+
+
+@dataclass
+class ModelReply:
+    """What a model backend returns for one request.
+
+    Exactly one of ``call`` (an ``act`` tool call, not yet validated) or ``error`` (a
+    model-readable reason the reply could not be used: no tool call, two tool calls, ...) is set.
+    """
+
+    call: ActCall | None
+    usage: Usage
+    error: str | None = None
+    raw: Any = None
+    """The raw provider response (JSON-able), kept for the run directory."""
+
+
+@dataclass(frozen=True)
+class GateJudgment:
+    """A gate's typed verdict on executing the next segment of the current plan."""
+
+    approve: bool
+    probability: float
+    reason: str
