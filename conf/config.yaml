@@ -1,12 +1,14 @@
 # RoboICL: top-level configuration. Every group mirrors a plugin kind; every option below can be
 # overridden on the command line (`python -m roboicl_core embodiment=franka shots=3`).
 defaults:
+  - _self_              # first, so group presets (context, experiment) override the knobs below
   - embodiment: franka
   - task: null          # null: the embodiment's default task (embodiment.default_task)
   - model: scripted     # offline privileged expert; `model=litellm model.name=...` for a real VLM
   - memory: anchored
   - gate: none
-  - _self_
+  - context: null       # a (J, B) allocation preset, e.g. context=j12_b12
+  - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
 
 command: run            # run | record  (set by `python -m roboicl_core record ...`)
 
@@ -26,10 +28,15 @@ run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
 
 hydra:
+  # Run directories are named by the command's overrides, so rerunning the same command resumes
+  # the same run (finished episodes are skipped). Pass hydra.run.dir=... for a fresh one.
   run:
-    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${embodiment.name}_${model.name}_k${shots}
+    dir: runs/${embodiment.name}-${model.name}/${hydra.job.override_dirname}
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}
+    dir: multirun/${embodiment.name}-${model.name}
+    subdir: ${hydra.job.override_dirname}
   job:
     chdir: false
+  callbacks:
+    gather_results:
+      _target_: roboicl_core.hydra_callbacks.GatherResults

@@ -120,8 +120,15 @@ class _Manager:
                 continue
             try:
                 plugin = ep.load()
+                unknown = _misspelled_hooks(plugin)
+                if unknown:
+                    raise pluggy.PluginValidationError(
+                        plugin,
+                        f"plugin {ep.name!r} implements unknown hooks {', '.join(unknown)}; "
+                        f"the hooks are listed in roboicl_core/hookspecs.py",
+                    )
                 self.pm.register(plugin, name=ep.name)
-            except Exception as exc:  # a broken plugin must not break discovery
+            except Exception as exc:  # a broken third-party plugin must not break discovery
                 if builtin:
                     raise
                 warnings.warn(
@@ -133,8 +140,6 @@ class _Manager:
                 continue
             version = ep.dist.version if ep.dist is not None else "?"
             self.dists[ep.name] = (dist, version, builtin)
-        # Misspelled hooks (roboicl_register_embodyments) are errors in the plugin, caught here.
-        self.pm.check_pending()
 
     def _fill_registry(self) -> None:
         kinds = {
@@ -176,6 +181,15 @@ class _Manager:
             dist, version, builtin = self.dists.get(name, ("?", "?", False))
             out.append(PluginInfo(name, version, dist, hooks, registers, builtin))
         return sorted(out, key=lambda p: (not p.builtin, p.name))
+
+
+def _misspelled_hooks(plugin: Any) -> list[str]:
+    """Names that look like RoboICL hooks (``roboicl_*``) but are not in the hookspecs."""
+    known = {n for n in dir(hookspecs) if n.startswith("roboicl_")}
+    return sorted(
+        n for n in dir(plugin)
+        if n.startswith("roboicl_") and callable(getattr(plugin, n, None)) and n not in known
+    )
 
 
 def _normalise(name: str) -> str:

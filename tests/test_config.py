@@ -1,0 +1,89 @@
+"""Hydra composition, settings resolution and the checks that run before anything starts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from conftest import EXAMPLE_PLUGIN, REPO
+from roboicl_core import plugins
+from roboicl_core.settings import ConfigError, resolve
+
+
+def composed(*overrides: str) -> dict:
+    with initialize_config_module("roboicl_conf", version_base="1.3"):
+        cfg = compose("config", overrides=["run_dir=/tmp/roboicl-test", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def test_defaults_compose_to_the_main_job():
+    cfg = composed()
+    s = resolve(cfg, plugins.registry())
+    assert s.embodiment == "franka" and s.model == "scripted" and s.memory == "anchored"
+    assert [t.name for t in s.tasks] == ["lift"]
+    assert s.shots == 0 and s.memory_slots == 25 and s.image_cap == 50 and s.horizon == "auto"
+
+
+@pytest.mark.parametrize("shots,j,b", [(0, 12, 25), (1, 12, 12), (2, 5, 5), (3, 5, 5)])
+def test_auto_context_allocation_follows_the_paper(shots, j, b):
+    s = resolve(composed(f"shots={shots}"), plugins.registry())
+    assert (s.blocks_per_demo, s.memory_slots) == (j, b)
+
+
+def test_explicit_knobs_win():
+    s = resolve(composed("shots=1", "blocks_per_demo=8", "memory_slots=16", "task=stack",
+                         "layouts=[3,5]", "memory=first_recent"), plugins.registry())
+    assert (s.blocks_per_demo, s.memory_slots, s.layouts) == (8, 16, (3, 5))
+    assert s.tasks[0].name == "stack" and s.memory == "first_recent"
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("horizon=500", "act tool's limit"),
+    ("horizon=0", "horizon=0 is not valid"),
+    ("shots=-1", "shots=-1"),
+    ("layouts=0", "layouts=0"),
+])
+def test_bad_knobs_fail_with_the_fix(override, needle):
+    with pytest.raises(ConfigError, match=needle):
+        resolve(composed(override), plugins.registry())
+
+
+def test_unknown_embodiment_lists_known_ones():
+    with pytest.raises(LookupError, match="known embodiments: .*franka"):
+        resolve({**composed(), "embodiment": {"name": "nope"}}, plugins.registry())
+
+
+def test_plugin_config_appears_without_editing_core(third_party):
+    third_party("roboicl-example-plugin", {"example": "roboicl_example_plugin.plugin"},
+                EXAMPLE_PLUGIN / "src")
+    cfg = composed("memory=gripper_events")
+    assert cfg["memory"] == {"name": "gripper_events", "threshold": 0.5}
+    s = resolve(cfg, plugins.registry())
+    assert s.memory == "gripper_events" and s.memory_options == {"threshold": 0.5}
+
+
+def _cli(*args: str, timeout: int = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "roboicl_core", *args], capture_output=True,
+                          text=True, cwd=REPO, timeout=timeout)
+
+
+def test_cli_unknown_model_names_known_models():
+    out = _cli("model=nope")
+    assert out.returncode != 0
+    assert "scripted" in out.stderr  # Hydra lists the available options of the group
+
+
+def test_cli_prints_composed_config():
+    out = _cli("--cfg", "job", "shots=3")
+    assert out.returncode == 0, out.stderr
+    assert "shots: 3" in out.stdout and "name: franka" in out.stdout
+
+
+def test_cli_refuses_impossible_image_budget(tmp_path):
+    out = _cli("shots=1", "blocks_per_demo=20", "memory_slots=12", f"hydra.run.dir={tmp_path}")
+    assert out.returncode == 2
+    assert "image" in out.stderr and "50" in out.stderr

@@ -1,0 +1,89 @@
+"""The plugin system: built-ins through the entry-point group, third parties, broken plugins."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from conftest import EXAMPLE_PLUGIN, REPO
+from roboicl_core import hookspecs, plugins
+from roboicl_core.plugins import PluginWarning, UnknownPluginError
+
+
+def test_builtins_are_registered_through_the_entry_point_group():
+    reg = plugins.registry()
+    assert {"anchored", "first_recent", "full", "none"} <= set(reg.names("memory"))
+    assert "scripted" in reg.names("model")
+    assert "franka" in reg.names("embodiment")
+    assert "none" in reg.names("gate")
+    info = {p.name: p for p in plugins.manager().info()}
+    assert info["core"].builtin and info["core"].distribution == "roboicl"
+    assert "roboicl_register_memory_selectors" in info["core"].hooks
+
+
+def test_every_hookspec_has_a_one_line_docstring():
+    specs = [getattr(hookspecs, n) for n in dir(hookspecs) if n.startswith("roboicl_")]
+    assert len(specs) >= 10
+    for spec in specs:
+        doc = (spec.__doc__ or "").strip()
+        assert doc and "\n" not in doc, spec.__name__
+
+
+def test_unknown_names_list_the_known_ones():
+    with pytest.raises(UnknownPluginError) as err:
+        plugins.registry().get("memory", "nope")
+    msg = str(err.value)
+    assert "nope" in msg and "anchored" in msg and "first_recent" in msg
+    with pytest.raises(UnknownPluginError, match="known tasks: .*lift"):
+        plugins.registry().task("franka", "nope")
+
+
+def test_third_party_plugin_is_discovered(third_party):
+    third_party("roboicl-example-plugin", {"example": "roboicl_example_plugin.plugin"},
+                EXAMPLE_PLUGIN / "src")
+    reg = plugins.registry()
+    assert "gripper_events" in reg.names("memory")
+    info = {p.name: p for p in plugins.manager().info()}
+    assert not info["example"].builtin
+    assert info["example"].registers == {"memory": ["gripper_events"]}
+    assert "pkg://roboicl_example_plugin.conf" in plugins.config_searchpaths()
+
+
+def test_autoload_can_be_disabled(third_party, monkeypatch):
+    third_party("roboicl-example-plugin", {"example": "roboicl_example_plugin.plugin"},
+                EXAMPLE_PLUGIN / "src")
+    monkeypatch.setenv("ROBOICL_DISABLE_PLUGIN_AUTOLOAD", "1")
+    plugins.reload()
+    assert "gripper_events" not in plugins.registry().names("memory")
+    assert "anchored" in plugins.registry().names("memory")
+
+
+def test_broken_plugin_warns_and_discovery_goes_on(third_party, tmp_path):
+    with pytest.warns(PluginWarning, match="failed to load"):
+        third_party("roboicl-broken", {"broken": "module_that_does_not_exist_xyz"})
+    assert "anchored" in plugins.registry().names("memory")
+
+
+def test_misspelled_hook_is_reported(third_party, tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "typo_plugin.py").write_text(textwrap.dedent('''
+        from roboicl_core import hookimpl
+        @hookimpl
+        def roboicl_register_memory_selectorz(register):
+            register("typo", object)
+    '''))
+    with pytest.warns(PluginWarning, match="unknown hooks roboicl_register_memory_selectorz"):
+        third_party("roboicl-typo", {"typo": "typo_plugin"}, src)
+    assert "typo" not in plugins.registry().names("memory")
+
+
+def test_plugins_command_lists_plugins():
+    out = subprocess.run([sys.executable, "-m", "roboicl_core", "plugins"], capture_output=True,
+                         text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "core" in out.stdout and "franka" in out.stdout and "memory: anchored" in out.stdout
+    assert "0.1.0" in out.stdout

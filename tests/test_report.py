@@ -1,0 +1,68 @@
+"""Reports: Overall is the unweighted mean of task means; summaries rebuild from files alone."""
+
+from __future__ import annotations
+
+import json
+
+from roboicl_core.artifacts import append_jsonl, atomic_write_json, read_jsonl, scrub
+from roboicl_core.hydra_callbacks import write_comparison
+from roboicl_core.report import summarise, write_reports
+
+
+def row(task, category, layout, score, **kw):
+    base = dict(key=f"{task}-{layout}", task=task, category=category, layout=layout, seed=0, shots=0,
+                blocks_per_demo=0, memory_slots=25, memory="anchored", gate="none", model="scripted",
+                privileged=True, score=score, stages=[], success=score == 100, steps=10, step_limit=100,
+                horizon=5, model_calls=2, executed_chunks=2, rejected_calls=0, safety_holds=0,
+                tokens_in=1000, tokens_cached=500, tokens_out=10, tokens_estimated=True,
+                cache_hit_rate=0.5, cost_usd=None, api_seconds=0.1, wall_seconds=1.0,
+                cache_hit_per_call=[0.0, 0.9], images_per_request=[1, 3], max_images_per_request=3)
+    base.update(kw)
+    return base
+
+
+def test_overall_is_the_mean_of_task_means_not_of_episodes():
+    rows = [row("a", "Open", 0, 100), row("a", "Open", 1, 100), row("a", "Open", 2, 100),
+            row("b", "Memory", 0, 0)]
+    s = summarise(rows)
+    assert s["tasks"]["a"]["mean_score"] == 100 and s["tasks"]["b"]["mean_score"] == 0
+    assert s["overall"] == 50  # an episode mean would give 75
+    assert s["categories"] == {"Open": 100, "Memory": 0}
+    assert s["resources"]["cache_hit_rate"] == 0.5
+
+
+def test_report_rebuilds_from_results_jsonl(tmp_path):
+    for r in [row("lift", "Open", 0, 100), row("lift", "Open", 1, 50), row("door", "Long-Horizon", 0, 0)]:
+        append_jsonl(tmp_path / "results.jsonl", r)
+    with open(tmp_path / "results.jsonl", "a") as fh:
+        fh.write('{"torn": ')  # an interrupted append is ignored, not fatal
+    summary = write_reports(tmp_path)
+    assert summary["overall"] == 37.5
+    md = (tmp_path / "summary.md").read_text()
+    assert "Overall (unweighted mean of task means): 37.5" in md and "Privileged" in md
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data["episodes"]) == 3
+    csv_lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("task,category,layout") and len(csv_lines) == 4
+    for png in ("scores.png", "calls.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_multirun_comparison_gathers_jobs(tmp_path):
+    for job, mem, score in (("memory=anchored", "anchored", 80), ("memory=first_recent", "first_recent", 60)):
+        append_jsonl(tmp_path / job / "results.jsonl", row("lift", "Open", 0, score, memory=mem))
+    rows = write_comparison(tmp_path)
+    assert [r["overall"] for r in rows] == [80, 60]
+    md = (tmp_path / "comparison.md").read_text()
+    assert "memory=anchored" in md and "first_recent" in md
+
+
+def test_secrets_are_scrubbed(monkeypatch, tmp_path):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test-1234567890abcdef")
+    data = {"headers": {"Authorization": "Bearer sk-test-1234567890abcdef"},
+            "note": "key sk-test-1234567890abcdef leaked", "api_key": "whatever"}
+    clean = scrub(data)
+    assert "sk-test-1234567890abcdef" not in json.dumps(clean)
+    atomic_write_json(tmp_path / "x.json", data)
+    assert "sk-test" not in (tmp_path / "x.json").read_text()
+    assert read_jsonl(tmp_path / "missing.jsonl") == []
