@@ -1,0 +1,663 @@
+"""The deterministic execution layer: act arguments -> validated chunk -> executed prefix -> receipt.
+
+``parse_act`` turns the model's raw ``act`` arguments into an ``ActionChunk`` or a zero-step
+``InvalidActionReceipt`` whose detail says exactly what to fix; it never clips or rewrites a number,
+because a silently changed action would make the receipt lie about what the model asked for.
+
+``Executor.execute`` runs a chunk one control step at a time:
+
+    accumulate world-frame targets -> IK (seeded from the last accepted target) -> continuity guard
+    -> embodiment.apply -> observe -> tracking residual -> tracking guard -> episode end check
+
+and stops at the first row it cannot execute safely. Rows before that row have run; that row and the
+rest are discarded, and the receipt says so. It talks to the robot only through the ``Embodiment``
+contract. An embodiment may expose ``periodic_joints: Mapping[arm, Sequence[bool]]`` to mark joints
+without limits, whose differences the continuity guard wraps at 2π.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from .geometry import accumulate_pose, orientation_error, wrap_angle
+from .types import (
+    ARM_ACTION_WIDTH,
+    ActionChunk,
+    ArmCommand,
+    EmbodimentSpec,
+    ExecutionReceipt,
+    IKResult,
+    InvalidActionReceipt,
+    Observation,
+    RobotState,
+)
+
+#: Longest accepted ``execution_note``.
+MAX_NOTE_CHARS = 400
+#: Arguments longer than this are refused unparsed; a 25 x 14 chunk with a full note is ~12k characters.
+MAX_ARGUMENT_CHARS = 1_000_000
+#: Norm bounds are compared with this slack so that a row computed to exactly the bound passes.
+BOUND_TOLERANCE = 1e-6
+#: Consecutive over-limit tracking residuals that interrupt a chunk.
+TRACKING_CONSECUTIVE = 2
+
+ACT_FIELDS = ("actions", "execution_note")
+_ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
+_ROW_BLOCK = "[dx,dy,dz,rx,ry,rz,gripper]"
+_SHOWN_VIOLATIONS = 3
+
+TRACKING_REASON = "Two consecutive large arm target residuals; reobserve and replan."
+
+
+# --------------------------------------------------------------------------------------------------
+# Parsing and validation
+# --------------------------------------------------------------------------------------------------
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+def _json_type(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        return "array"
+    if isinstance(value, dict):
+        return "object"
+    return type(value).__name__
+
+
+def row_layout(spec: EmbodimentSpec) -> str:
+    """How one action row is laid out, in words the model reads (``[...] for left then right``)."""
+    return f"{_ROW_BLOCK} for {' then '.join(spec.arm_names)}"
+
+
+def _column_name(spec: EmbodimentSpec, column: int) -> str:
+    arm = spec.arms[column // ARM_ACTION_WIDTH].name
+    return f"{arm} {_ARM_COLUMNS[column % ARM_ACTION_WIDTH]}"
+
+
+def parse_act(
+    arguments: str, spec: EmbodimentSpec, horizon: int, observation_step: int
+) -> ActionChunk | InvalidActionReceipt:
+    """Validate raw ``act`` arguments against ``spec`` and the horizon ``H``; never raises on content.
+
+    Accepts exactly ``{"actions": [H rows of d_a finite numbers], "execution_note": "<=400 chars"}``
+    with grippers in ``[0, 1]`` and, per row and arm, translation and rotation-vector norms within
+    ``spec``'s per-step bounds. Anything else returns an ``InvalidActionReceipt`` naming the first
+    structural problem (or up to three bound violations).
+    """
+
+    def fail(detail: str) -> InvalidActionReceipt:
+        return InvalidActionReceipt(observation_step=observation_step, detail=detail)
+
+    d_a = spec.action_dim
+    shape = f"{horizon} rows of {d_a} numbers"
+    if isinstance(arguments, (bytes, bytearray)):
+        try:
+            arguments = arguments.decode("utf-8")
+        except UnicodeDecodeError:
+            return fail("act arguments are not UTF-8 text; send one JSON object")
+    if not isinstance(arguments, str):
+        return fail(f"act arguments must be a JSON string, got {type(arguments).__name__}")
+    if len(arguments) > MAX_ARGUMENT_CHARS:
+        return fail(
+            f"act arguments are {len(arguments)} characters, over the {MAX_ARGUMENT_CHARS} limit; "
+            f"send only actions ({shape}) and a short execution_note"
+        )
+    try:
+        payload = json.loads(arguments, object_pairs_hook=_no_duplicates)
+    except _DuplicateKey as exc:
+        return fail(f"field {exc.args[0]!r} appears more than once; give each field exactly once")
+    except json.JSONDecodeError as exc:
+        return fail(
+            f"act arguments are not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}); "
+            'send one object {"actions": [[...], ...], "execution_note": "..."}'
+        )
+    except RecursionError:
+        return fail(f"act arguments nest too deeply to parse; actions is a flat list of {shape}")
+    except (ValueError, TypeError, OverflowError, MemoryError) as exc:
+        return fail(f"act arguments could not be parsed as JSON ({str(exc)[:120]})")
+
+    if not isinstance(payload, dict):
+        return fail(
+            f"act arguments must be a JSON object with fields actions and execution_note, "
+            f"got a JSON {_json_type(payload)}"
+        )
+    for name in ACT_FIELDS:
+        if name not in payload:
+            return fail(f"missing field {name!r}; the act call needs both actions and execution_note")
+    extra = [k for k in payload if k not in ACT_FIELDS]
+    if extra:
+        return fail(
+            f"unexpected field {extra[0]!r}; the only fields are actions and execution_note"
+        )
+
+    note = payload["execution_note"]
+    if not isinstance(note, str):
+        return fail(f"execution_note must be a string, got a JSON {_json_type(note)}")
+    if len(note) > MAX_NOTE_CHARS:
+        return fail(f"execution_note has {len(note)} characters; the limit is {MAX_NOTE_CHARS}")
+
+    actions = payload["actions"]
+    if not isinstance(actions, list):
+        return fail(f"actions must be an array of {shape}, got a JSON {_json_type(actions)}")
+    if len(actions) != horizon:
+        return fail(f"actions has {len(actions)} rows; it needs exactly {shape} (H={horizon})")
+    rows = np.empty((horizon, d_a), dtype=float)
+    for i, row in enumerate(actions):
+        if not isinstance(row, list):
+            return fail(f"actions row {i} is a JSON {_json_type(row)}, not an array of {d_a} numbers")
+        if len(row) != d_a:
+            return fail(
+                f"actions row {i} has {len(row)} numbers; each row needs exactly {d_a} "
+                f"({row_layout(spec)})"
+            )
+        for j, value in enumerate(row):
+            where = f"actions row {i} column {j} ({_column_name(spec, j)})"
+            if isinstance(value, bool):
+                return fail(f"{where} is a boolean; use a number")
+            if not isinstance(value, (int, float)):
+                return fail(f"{where} is a JSON {_json_type(value)}, not a number")
+            try:
+                number = float(value)
+            except OverflowError:
+                return fail(f"{where} is too large to be a number of metres or radians")
+            if not math.isfinite(number):
+                return fail(f"{where} is {number}; every number must be finite")
+            rows[i, j] = number
+
+    problems: list[str] = []
+    t_bound, r_bound = spec.max_translation_m, spec.max_rotation_rad
+    for i in range(horizon):
+        for a, arm in enumerate(spec.arms):
+            block = rows[i, spec.arm_slice(a)]
+            gripper = block[6]
+            if not 0.0 <= gripper <= 1.0:
+                problems.append(f"actions row {i}: {arm.name} gripper {gripper:g} is outside [0, 1]")
+            t = float(np.linalg.norm(block[:3]))
+            if t > t_bound + BOUND_TOLERANCE:
+                problems.append(
+                    f"actions row {i}: {arm.name} translation norm {t:.6g} m exceeds the "
+                    f"per-step bound {t_bound:g} m"
+                )
+            r = float(np.linalg.norm(block[3:6]))
+            if r > r_bound + BOUND_TOLERANCE:
+                problems.append(
+                    f"actions row {i}: {arm.name} rotation norm {r:.6g} rad exceeds the "
+                    f"per-step bound {r_bound:g} rad"
+                )
+    if problems:
+        shown = "; ".join(problems[:_SHOWN_VIOLATIONS])
+        more = f" (and {len(problems) - _SHOWN_VIOLATIONS} more)" if len(problems) > _SHOWN_VIOLATIONS else ""
+        return fail(
+            f"{shown}{more}. Bounds are Euclidean norms of [dx,dy,dz] and [rx,ry,rz] per arm per "
+            "row; spread larger motions over more rows."
+        )
+    return ActionChunk(rows=rows, note=note)
+
+
+# --------------------------------------------------------------------------------------------------
+# Receipt helpers
+# --------------------------------------------------------------------------------------------------
+
+
+def ledger_sha256(ledger: list[dict]) -> str:
+    """SHA-256 hex of ``json.dumps(ledger, sort_keys=True)`` (default separators; ``[]`` when empty)."""
+    return hashlib.sha256(json.dumps(ledger, sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def _f32_list(values: Any) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=np.float32).ravel()]
+
+
+def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> dict[str, list[float]]:
+    """The converted absolute targets of one step, float32 precision, keyed like the robot state."""
+    out: dict[str, list[float]] = {}
+    for arm in spec.arms:
+        cmd = commands[arm.name]
+        out[f"{arm.state_prefix}ee_pose"] = _f32_list(cmd.pose)
+        out[f"{arm.state_prefix}ee_joint_state"] = _f32_list([cmd.gripper])
+    return out
+
+
+def tracking_residual(
+    spec: EmbodimentSpec,
+    commands: Mapping[str, ArmCommand],
+    state: RobotState,
+    joint_targets: Mapping[str, np.ndarray] | None = None,
+) -> dict[str, dict[str, float]]:
+    """Per arm: distance and rotation angle between the commanded and the observed EE pose.
+
+    Gripper values are left out because both sides are commands. With ``joint_targets`` each arm
+    also gets ``max_joint_error_rad`` (used for joint-space commands such as the safety hold).
+    """
+    out: dict[str, dict[str, float]] = {}
+    for arm in spec.arms:
+        cmd = np.asarray(commands[arm.name].pose, dtype=float)
+        obs = np.asarray(state.arms[arm.name].ee_pose, dtype=float)
+        entry = {
+            "position_error_m": float(np.linalg.norm(cmd[:3] - obs[:3])),
+            "orientation_error_rad": orientation_error(cmd[3:], obs[3:]),
+        }
+        if joint_targets is not None:
+            err = np.asarray(joint_targets[arm.name], float) - np.asarray(state.arms[arm.name].joints, float)
+            entry["max_joint_error_rad"] = float(np.max(np.abs(err))) if err.size else 0.0
+        out[arm.name] = entry
+    return out
+
+
+def _joint_delta(a: np.ndarray, b: np.ndarray, periodic: np.ndarray | None) -> np.ndarray:
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if periodic is not None and periodic.any():
+        d = np.where(periodic, wrap_angle(d), d)
+    return d
+
+
+def _r6(x: float) -> float:
+    return round(float(x), 6)
+
+
+# --------------------------------------------------------------------------------------------------
+# Execution
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class StepRecord:
+    """One executed control step."""
+
+    step: int
+    """The step the robot reached (start + 1 for the first row)."""
+    commands: dict[str, ArmCommand]
+    joint_targets: dict[str, np.ndarray]
+    tracking: dict[str, dict[str, float]]
+
+
+@dataclass
+class ExecutionResult:
+    """What executing a chunk did: the receipt the model reads plus what the loop needs."""
+
+    receipt: ExecutionReceipt
+    observation: Observation
+    """State after the last executed step, unrendered; ``step = start + executed``."""
+    steps: list[StepRecord] = field(default_factory=list)
+    interrupted: bool = False
+    """The tracking guard stopped the chunk with commands left."""
+    rejected: bool = False
+    """A row was rejected (IK continuity, IK failure, workspace) or the chunk was vetoed."""
+    terminal: bool = False
+    """``should_stop`` ended the chunk (the episode is over)."""
+
+    @property
+    def executed_steps(self) -> int:
+        return len(self.steps)
+
+
+class Executor:
+    """Runs validated chunks on one embodiment with the continuity and tracking guards."""
+
+    def __init__(
+        self,
+        embodiment: Any,
+        spec: EmbodimentSpec,
+        horizon: int,
+        *,
+        tracking_guard: bool = True,
+        tracking_position_m: float = 0.05,
+        tracking_orientation_rad: float = 0.5,
+        tracking_joint_rad: float = 0.5,
+        before_act: Callable[[ActionChunk, dict], str | None] | None = None,
+    ) -> None:
+        if horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {horizon}")
+        self.embodiment = embodiment
+        self.spec = spec
+        self.horizon = int(horizon)
+        self.tracking_guard = bool(tracking_guard)
+        self.tracking_position_m = float(tracking_position_m)
+        self.tracking_orientation_rad = float(tracking_orientation_rad)
+        self.tracking_joint_rad = float(tracking_joint_rad)
+        self.before_act = before_act
+        declared = getattr(embodiment, "periodic_joints", None) or {}
+        self._periodic: dict[str, np.ndarray | None] = {}
+        for arm in spec.arms:
+            mask = declared.get(arm.name)
+            if mask is not None:
+                mask = np.asarray(mask, dtype=bool).reshape(-1)
+                if mask.shape != (arm.dof,):
+                    raise ValueError(
+                        f"periodic_joints[{arm.name!r}] has {mask.size} flags; arm {arm.name!r} "
+                        f"has {arm.dof} joints {arm.joint_names}"
+                    )
+            self._periodic[arm.name] = mask
+
+    # ---------------------------------------------------------------------------------------------
+
+    def execute(
+        self,
+        chunk: ActionChunk,
+        observation: Observation,
+        *,
+        max_steps: int | None = None,
+        should_stop: Callable[[int], bool] | None = None,
+    ) -> ExecutionResult:
+        """Execute the admissible prefix of ``chunk`` from ``observation`` (the latest observed state).
+
+        ``max_steps`` caps the dispatched rows (steps left in the episode); ``should_stop(step)`` is
+        called after every executed step and ends the chunk when it returns True.
+        """
+        spec = self.spec
+        start = int(observation.step)
+        rows = np.asarray(chunk.rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != spec.action_dim:
+            raise ValueError(
+                f"chunk rows have shape {rows.shape}; the executor needs (n, {spec.action_dim}) rows "
+                "from parse_act"
+            )
+        predicted = int(rows.shape[0])
+        dispatched = min(predicted, self.horizon)
+        if max_steps is not None:
+            dispatched = max(0, min(dispatched, int(max_steps)))
+        idle = replace(observation, images={})
+
+        if self.before_act is not None:
+            context = {
+                "step": start,
+                "spec": spec,
+                "state": observation.state,
+                "observation": observation,
+                "dispatched_steps": dispatched,
+            }
+            reason = self.before_act(chunk, context)
+            if reason is not None:
+                text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"
+                event = {"type": "action_vetoed", "rejected_action_executed": False, "reason": text}
+                return self._result(start, predicted, 0, [], [event], idle, rejected=True)
+
+        poses = {a.name: np.asarray(observation.state.arms[a.name].ee_pose, float) for a in spec.arms}
+        previous: dict[str, np.ndarray] | None = None  # last accepted joint targets
+        steps: list[StepRecord] = []
+        events: list[dict[str, Any]] = []
+        last_obs = idle
+        over_in_a_row = 0
+        rejected = interrupted = terminal = False
+
+        for k in range(dispatched):
+            commands: dict[str, ArmCommand] = {}
+            grippers: dict[str, float] = {}
+            bad_targets: list[dict[str, Any]] = []
+            next_poses: dict[str, np.ndarray] = {}
+            for a, arm in enumerate(spec.arms):
+                block = rows[k, spec.arm_slice(a)]
+                try:
+                    pose = accumulate_pose(poses[arm.name], block[:6])
+                except ValueError as exc:
+                    bad_targets.append({"arm": arm.name, "error": "invalid_candidate", "detail": str(exc)})
+                    continue
+                next_poses[arm.name] = pose
+                # The command (ledger, IK target) is the float32 target, as the reference dispatches it.
+                commands[arm.name] = ArmCommand(
+                    pose=np.asarray(pose, dtype=np.float32).astype(float), gripper=float(block[6])
+                )
+                grippers[arm.name] = float(block[6])
+            if bad_targets:
+                events.append(self._rejection("action_rejected_ik_continuity", k, dispatched, bad_targets))
+                rejected = True
+                break
+            outside = self._workspace_violations(commands)
+            if outside:
+                events.append(self._rejection("action_rejected_workspace", k, dispatched, outside))
+                rejected = True
+                break
+
+            observed = {n: np.asarray(q, float).reshape(-1) for n, q in self.embodiment.joint_state().items()}
+            seed = previous if previous is not None else observed
+            results = self.embodiment.solve_ik({n: c.pose for n, c in commands.items()}, seed)
+            joint_targets, violations = self._check_ik(results, observed, seed)
+            if violations:
+                events.append(self._rejection("action_rejected_ik_continuity", k, dispatched, violations))
+                rejected = True
+                break
+
+            self.embodiment.apply(joint_targets, grippers)
+            previous = joint_targets
+            poses = next_poses
+            reached = start + k + 1
+            last_obs = replace(self.embodiment.observe(render=False), step=reached)
+            tracking = tracking_residual(spec, commands, last_obs.state)
+            steps.append(StepRecord(reached, commands, joint_targets, tracking))
+
+            over_in_a_row = over_in_a_row + 1 if self._over_limits(tracking, joint_targets, last_obs) else 0
+            if should_stop is not None and should_stop(reached):
+                terminal = True
+            remaining = dispatched - (k + 1)
+            if self.tracking_guard and over_in_a_row >= TRACKING_CONSECUTIVE and remaining > 0:
+                events.append(
+                    {
+                        "type": "chunk_interrupted_tracking_error",
+                        "discarded_commands": remaining,
+                        "reason": TRACKING_REASON,
+                    }
+                )
+                interrupted = True
+            if terminal or interrupted:
+                break
+
+        return self._result(
+            start, predicted, dispatched, steps, events, last_obs,
+            rejected=rejected, interrupted=interrupted, terminal=terminal,
+        )
+
+    def safety_hold(
+        self,
+        observation: Observation,
+        *,
+        reason: str = "",
+        should_stop: Callable[[int], bool] | None = None,
+    ) -> ExecutionResult:
+        """One step holding the observed joints and the last commanded grippers; no IK, no guards."""
+        spec = self.spec
+        start = int(observation.step)
+        observed = {n: np.asarray(q, float).reshape(-1) for n, q in self.embodiment.joint_state().items()}
+        joint_targets = {a.name: observed[a.name].copy() for a in spec.arms}
+        grippers = {a.name: float(observation.state.arms[a.name].gripper) for a in spec.arms}
+        commands = {
+            a.name: ArmCommand(
+                pose=np.asarray(observation.state.arms[a.name].ee_pose, dtype=np.float32).astype(float),
+                gripper=grippers[a.name],
+            )
+            for a in spec.arms
+        }
+        self.embodiment.apply(joint_targets, grippers)
+        reached = start + 1
+        obs = replace(self.embodiment.observe(render=False), step=reached)
+        tracking = tracking_residual(spec, commands, obs.state, joint_targets)
+        event: dict[str, Any] = {
+            "type": "local_safety_hold",
+            "executed": True,
+            "arm_targets": "copied from the latest observed joint state",
+            "gripper_targets": "copied from the latest observed commanded state",
+        }
+        if reason:
+            event["reason"] = reason
+        terminal = bool(should_stop(reached)) if should_stop is not None else False
+        return self._result(
+            start, 1, 1, [StepRecord(reached, commands, joint_targets, tracking)], [event], obs,
+            terminal=terminal,
+        )
+
+    # ---------------------------------------------------------------------------------------------
+
+    def _check_ik(
+        self,
+        results: Mapping[str, IKResult],
+        observed: Mapping[str, np.ndarray],
+        seed: Mapping[str, np.ndarray],
+    ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+        limit = float(self.spec.max_joint_step_rad)
+        targets: dict[str, np.ndarray] = {}
+        violations: list[dict[str, Any]] = []
+        for arm in self.spec.arms:
+            res = results.get(arm.name) if isinstance(results, Mapping) else None
+            q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
+            if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)):
+                violations.append(
+                    {
+                        "arm": arm.name,
+                        "error": "invalid_candidate",
+                        "detail": f"IK returned no finite {arm.dof}-joint solution",
+                    }
+                )
+                continue
+            if not getattr(res, "success", False):
+                violations.append(
+                    {
+                        "arm": arm.name,
+                        "error": "ik_failed",
+                        "position_error_m": _r6(res.position_error_m),
+                        "rotation_error_rad": _r6(res.rotation_error_rad),
+                    }
+                )
+                continue
+            periodic = self._periodic.get(arm.name)
+            d_obs = np.abs(_joint_delta(q, observed[arm.name], periodic))
+            d_prev = np.abs(_joint_delta(q, seed[arm.name], periodic))
+            worst = np.maximum(d_obs, d_prev)
+            if float(worst.max()) > limit:
+                violations.append(
+                    {
+                        "arm": arm.name,
+                        "joint": arm.joint_names[int(np.argmax(worst))],
+                        "error": "joint_target_jump",
+                        "max_current_delta_rad": _r6(d_obs.max()),
+                        "max_previous_delta_rad": _r6(d_prev.max()),
+                        "limit_rad": limit,
+                    }
+                )
+                continue
+            targets[arm.name] = q
+        return targets, violations
+
+    def _workspace_violations(self, commands: Mapping[str, ArmCommand]) -> list[dict[str, Any]]:
+        lo, hi = self.spec.workspace_low, self.spec.workspace_high
+        if lo is None and hi is None:
+            return []
+        lo_a = np.full(3, -np.inf) if lo is None else np.asarray(lo, float)
+        hi_a = np.full(3, np.inf) if hi is None else np.asarray(hi, float)
+        out = []
+        for name, cmd in commands.items():
+            p = np.asarray(cmd.pose[:3], float)
+            if np.any(p < lo_a) or np.any(p > hi_a):
+                out.append(
+                    {
+                        "arm": name,
+                        "error": "target_outside_workspace",
+                        "target_position_m": [_r6(v) for v in p],
+                        "workspace_low": None if lo is None else list(lo),
+                        "workspace_high": None if hi is None else list(hi),
+                    }
+                )
+        return out
+
+    def _over_limits(
+        self, tracking: Mapping[str, Mapping[str, float]], joint_targets: Mapping[str, np.ndarray],
+        obs: Observation,
+    ) -> bool:
+        for arm in self.spec.arms:
+            t = tracking[arm.name]
+            if t["position_error_m"] > self.tracking_position_m:
+                return True
+            if t["orientation_error_rad"] > self.tracking_orientation_rad:
+                return True
+            err = _joint_delta(joint_targets[arm.name], obs.state.arms[arm.name].joints,
+                               self._periodic.get(arm.name))
+            if err.size and float(np.max(np.abs(err))) > self.tracking_joint_rad:
+                return True
+        return False
+
+    @staticmethod
+    def _rejection(kind: str, index: int, dispatched: int, violations: list[dict[str, Any]]) -> dict[str, Any]:
+        return {
+            "type": kind,
+            "rejected_action_executed": False,
+            "action_index": index,
+            "discarded_commands": dispatched - index,
+            "violations": violations,
+        }
+
+    def _result(
+        self,
+        start: int,
+        predicted: int,
+        dispatched: int,
+        steps: list[StepRecord],
+        events: list[dict[str, Any]],
+        observation: Observation,
+        *,
+        rejected: bool = False,
+        interrupted: bool = False,
+        terminal: bool = False,
+    ) -> ExecutionResult:
+        ledger = [{"step": s.step, "command": command_json(self.spec, s.commands)} for s in steps]
+        executed = len(steps)
+        receipt = ExecutionReceipt(
+            start_step=start,
+            end_step=start + executed,
+            predicted_steps=predicted,
+            dispatched_steps=dispatched,
+            executed_steps=executed,
+            ledger_sha256=ledger_sha256(ledger),
+            last_submitted_command=ledger[-1]["command"] if ledger else {},
+            latest_tracking=steps[-1].tracking if steps else {},
+            controller_events=events,
+            sampled_steps=[start + executed],
+            terminal=False,
+        )
+        return ExecutionResult(
+            receipt=receipt,
+            observation=observation,
+            steps=steps,
+            interrupted=interrupted,
+            rejected=rejected,
+            terminal=terminal,
+        )
+
+
+__all__ = [
+    "ACT_FIELDS",
+    "BOUND_TOLERANCE",
+    "MAX_ARGUMENT_CHARS",
+    "MAX_NOTE_CHARS",
+    "TRACKING_REASON",
+    "ExecutionResult",
+    "Executor",
+    "StepRecord",
+    "command_json",
+    "ledger_sha256",
+    "parse_act",
+    "row_layout",
+    "tracking_residual",
+]

@@ -1,0 +1,180 @@
+"""Rotations and end-effector pose arithmetic (numpy only).
+
+Conventions (shared with ``types``): quaternions are ``[w, x, y, z]`` (Hamilton product), poses are
+``[x, y, z, qw, qx, qy, qz]`` in the world frame, and rotation increments are world-frame rotation
+vectors, applied on the LEFT (``q_new = exp(r) ⊗ q``). The small-angle rule and the 0.05 norm
+tolerance reproduce the reference harness exactly, so recorded ledgers hash the same.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+ArrayLike = Sequence[float] | np.ndarray
+
+#: Below this rotation angle the exponential uses ``[1, r/2]`` (then normalises), as the reference does.
+SMALL_ANGLE_RAD = 1e-10
+
+#: An accumulated quaternion whose norm strays further than this from 1 is rejected, not repaired.
+QUAT_NORM_TOLERANCE = 0.05
+
+
+def _vec(values: ArrayLike, n: int, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{what} needs {n} numbers, got {arr.size}")
+    return arr
+
+
+def quat_mul(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` (apply ``b`` first, then ``a``)."""
+    aw, ax, ay, az = _vec(a, 4, "quaternion")
+    bw, bx, by, bz = _vec(b, 4, "quaternion")
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_conj(q: ArrayLike) -> np.ndarray:
+    """The conjugate (the inverse of a unit quaternion)."""
+    w, x, y, z = _vec(q, 4, "quaternion")
+    return np.array([w, -x, -y, -z])
+
+
+def quat_normalize(q: ArrayLike) -> np.ndarray:
+    """``q / |q|``; a zero or non-finite quaternion raises ``ValueError``."""
+    q = _vec(q, 4, "quaternion")
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError(f"cannot normalise quaternion {q.tolist()}")
+    return q / n
+
+
+def quat_from_rotvec(r: ArrayLike) -> np.ndarray:
+    """Unit quaternion of rotation vector ``r`` (axis * angle)."""
+    r = _vec(r, 3, "rotation vector")
+    theta = float(np.linalg.norm(r))
+    if theta <= SMALL_ANGLE_RAD:
+        return quat_normalize(np.r_[1.0, 0.5 * r])
+    s = math.sin(0.5 * theta) / theta
+    return np.r_[math.cos(0.5 * theta), s * r]
+
+
+def rotvec_from_quat(q: ArrayLike) -> np.ndarray:
+    """Rotation vector of ``q`` with angle in ``[0, π]`` (``q`` and ``-q`` give the same answer)."""
+    q = quat_normalize(q)
+    if q[0] < 0.0:
+        q = -q
+    v = q[1:]
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        # sin(θ/2) ≈ θ/2, so r ≈ 2 v; exact to first order and avoids 0/0.
+        return 2.0 * v
+    angle = 2.0 * math.atan2(s, q[0])
+    return v * (angle / s)
+
+
+def quat_to_mat(q: ArrayLike) -> np.ndarray:
+    """3x3 rotation matrix of ``q`` (normalised first)."""
+    w, x, y, z = quat_normalize(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (``w >= 0``) of a 3x3 rotation matrix (Shepperd's method, stable near 180°)."""
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = quat_normalize(q)
+    return -q if q[0] < 0.0 else q
+
+
+def rotvec_between(q_target: ArrayLike, q_prev: ArrayLike) -> np.ndarray:
+    """World-frame rotation vector taking ``q_prev`` to ``q_target``: rotvec of ``R(q_t) R(q_prev)^-1``."""
+    return rotvec_from_quat(quat_mul(quat_normalize(q_target), quat_conj(quat_normalize(q_prev))))
+
+
+def orientation_error(q1: ArrayLike, q2: ArrayLike) -> float:
+    """Angle between two orientations: ``2 acos(min(1, |<q1,q2>| / (|q1||q2|)))`` (radians)."""
+    a = _vec(q1, 4, "quaternion")
+    b = _vec(q2, 4, "quaternion")
+    denom = float(np.linalg.norm(a) * np.linalg.norm(b))
+    if denom <= 0.0:
+        raise ValueError("orientation_error needs non-zero quaternions")
+    return 2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))) / denom))
+
+
+def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> np.ndarray:
+    """Apply one world-frame increment ``[dx, dy, dz, rx, ry, rz]`` to a pose.
+
+    ``p += d`` and ``q = exp(r) ⊗ q``. The product is renormalised; a quaternion whose norm is off
+    by more than ``QUAT_NORM_TOLERANCE`` before renormalising means a corrupt pose, so it raises
+    ``ValueError`` instead of silently snapping to some rotation.
+    """
+    pose = _vec(pose7, 7, "pose")
+    delta = _vec(delta6, 6, "pose increment")
+    q = quat_mul(quat_from_rotvec(delta[3:]), pose[3:])
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+        raise ValueError(
+            f"accumulated quaternion norm {n:.6g} is more than {QUAT_NORM_TOLERANCE} from 1; "
+            "the starting pose's quaternion is not a unit quaternion"
+        )
+    return np.r_[pose[:3] + delta[:3], q / n]
+
+
+def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> np.ndarray:
+    """The increment that ``accumulate_pose`` turns ``pose_from`` into ``pose_to`` with."""
+    a = _vec(pose_from, 7, "pose")
+    b = _vec(pose_to, 7, "pose")
+    return np.r_[b[:3] - a[:3], rotvec_between(b[3:], a[3:])]
+
+
+def wrap_angle(x: ArrayLike) -> np.ndarray:
+    """Angles wrapped to ``[-π, π)`` (for differences of periodic joints)."""
+    return (np.asarray(x, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+__all__ = [
+    "QUAT_NORM_TOLERANCE",
+    "SMALL_ANGLE_RAD",
+    "accumulate_pose",
+    "mat_to_quat",
+    "orientation_error",
+    "pose_delta",
+    "quat_conj",
+    "quat_from_rotvec",
+    "quat_mul",
+    "quat_normalize",
+    "quat_to_mat",
+    "rotvec_between",
+    "rotvec_from_quat",
+    "wrap_angle",
+]

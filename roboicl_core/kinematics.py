@@ -1,0 +1,363 @@
+"""Serial-chain forward kinematics and damped-least-squares IK on pinocchio.
+
+pinocchio 2.7.0 (the last release that resolves beside numpy<2) has no MJCF parser, so
+``KinematicChain.from_mujoco`` rebuilds the chain from a loaded ``mujoco.MjModel``: every hinge (or
+slide) on the path root -> tip becomes a pinocchio joint placed where MuJoCo places it, and the
+bodies above the root are frozen at ``qpos0``. ``from_urdf`` reads a URDF and locks every joint that
+is not in the chain. Either way the chain answers in the WORLD frame.
+
+The IK runs a few DLS iterations per control step from the previous target (about 3 suffice for
+per-step increments of a few centimetres); a solve that ends outside the success bounds is reported
+as ``IKResult(success=False)``, never raised, because the executor turns it into a receipt.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .geometry import mat_to_quat, quat_normalize, quat_to_mat
+from .types import IKResult
+
+# MuJoCo joint type codes (mjtJoint); spelled out because the core never imports mujoco.
+_MJ_FREE, _MJ_BALL, _MJ_SLIDE, _MJ_HINGE = 0, 1, 2, 3
+
+#: Default bounds for ``IKResult.success``: a per-step target missed by less than this still tracks.
+DEFAULT_SUCCESS_POSITION_M = 5e-3
+DEFAULT_SUCCESS_ROTATION_RAD = 0.05
+
+_TIP_FRAME = "roboicl_tip"
+
+
+def _se3(quat_wxyz: Sequence[float], pos: Sequence[float]) -> pin.SE3:
+    return pin.SE3(quat_to_mat(quat_wxyz), np.asarray(pos, dtype=float))
+
+
+class KinematicChain:
+    """One arm: ``nq`` joints (in ``joint_names`` order), their limits, and a world-frame tip.
+
+    Build it with ``from_mujoco`` or ``from_urdf``; joint vectors passed in and out always follow
+    ``joint_names``, whatever order the underlying pinocchio model keeps them in.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        frame_id: int,
+        joint_names: Sequence[str],
+        *,
+        q_offset: Sequence[float] | None = None,
+        lower: Sequence[float] | None = None,
+        upper: Sequence[float] | None = None,
+        periodic: Sequence[bool] | None = None,
+        success_position_m: float = DEFAULT_SUCCESS_POSITION_M,
+        success_rotation_rad: float = DEFAULT_SUCCESS_ROTATION_RAD,
+    ) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.frame_id = int(frame_id)
+        self.joint_names: tuple[str, ...] = tuple(joint_names)
+        self.nq = len(self.joint_names)
+        if model.nq != self.nq or model.nv != self.nq:
+            raise ValueError(
+                f"the pinocchio model has nq={model.nq}, nv={model.nv} but {self.nq} joint names were "
+                "given; every chain joint must be one revolute or prismatic degree of freedom"
+            )
+        pin_names = [model.names[j] for j in range(1, model.njoints)]
+        missing = [n for n in self.joint_names if n not in pin_names]
+        if missing:
+            raise ValueError(f"joints {missing} are not in the kinematic chain {pin_names}")
+        # _order[k] = index (in joint_names order) of the k-th pinocchio coordinate.
+        self._order = np.array([self.joint_names.index(n) for n in pin_names], dtype=int)
+        self._q_offset = (
+            np.zeros(self.nq) if q_offset is None else np.asarray(q_offset, dtype=float).copy()
+        )
+        self.lower = (
+            model.lowerPositionLimit[np.argsort(self._order)] + self._q_offset
+            if lower is None
+            else np.asarray(lower, dtype=float).copy()
+        )
+        self.upper = (
+            model.upperPositionLimit[np.argsort(self._order)] + self._q_offset
+            if upper is None
+            else np.asarray(upper, dtype=float).copy()
+        )
+        self.periodic = (
+            np.zeros(self.nq, dtype=bool) if periodic is None else np.asarray(periodic, dtype=bool)
+        )
+        """Joints without limits whose differences wrap at 2π (continuity checks use it)."""
+        self.success_position_m = float(success_position_m)
+        self.success_rotation_rad = float(success_rotation_rad)
+        self._eye6 = np.eye(6)
+
+    # ---------------------------------------------------------------------------------------------
+    # Builders
+    # ---------------------------------------------------------------------------------------------
+
+    @classmethod
+    def from_mujoco(
+        cls,
+        model: Any,
+        root_body: str,
+        tip_body: str,
+        joint_names: Sequence[str] | None = None,
+        **kwargs: Any,
+    ) -> "KinematicChain":
+        """The chain ``root_body -> tip_body`` of a loaded ``mujoco.MjModel``; FK is in MuJoCo's world.
+
+        ``joint_names`` selects (and orders) the chain joints the IK moves; by default every hinge
+        and slide on the path. Unselected joints on the path stay at ``qpos0``.
+        """
+        root_id = _mj_body_id(model, root_body)
+        tip_id = _mj_body_id(model, tip_body)
+        path = [tip_id]
+        while path[-1] != root_id:
+            parent = int(model.body_parentid[path[-1]])
+            if path[-1] == 0:
+                raise ValueError(
+                    f"tip body {tip_body!r} is not below root body {root_body!r}; pick the arm's base "
+                    "body as root_body and a body of the same arm as tip_body"
+                )
+            path.append(parent)
+        path.reverse()  # root ... tip
+
+        # Bodies above the root are static: compose their offsets at qpos0.
+        base = pin.SE3.Identity()
+        above = []
+        b = int(model.body_parentid[root_id])
+        while b != 0:
+            above.append(b)
+            b = int(model.body_parentid[b])
+        for b in reversed(above):
+            base = base * _se3(model.body_quat[b], model.body_pos[b])
+
+        chain_joints: list[int] = []
+        for b in path:
+            adr, num = int(model.body_jntadr[b]), int(model.body_jntnum[b])
+            chain_joints.extend(range(adr, adr + num))
+        names_on_path = [model.joint(j).name for j in chain_joints]
+        if joint_names is None:
+            selected = [
+                j for j in chain_joints if int(model.jnt_type[j]) in (_MJ_HINGE, _MJ_SLIDE)
+            ]
+            joint_names = [model.joint(j).name for j in selected]
+        else:
+            joint_names = list(joint_names)
+            unknown = [n for n in joint_names if n not in names_on_path]
+            if unknown:
+                raise ValueError(
+                    f"joints {unknown} are not on the path {root_body!r} -> {tip_body!r}; "
+                    f"the joints there are {names_on_path}"
+                )
+        if not joint_names:
+            raise ValueError(f"no hinge or slide joint between {root_body!r} and {tip_body!r}")
+
+        pm = pin.Model()
+        parent_joint = 0
+        pending = base  # placement of the current body frame relative to parent_joint's frame
+        offsets: dict[str, float] = {}
+        limits: dict[str, tuple[float, float]] = {}
+        periodic: dict[str, bool] = {}
+        for b in path:
+            pending = pending * _se3(model.body_quat[b], model.body_pos[b])
+            adr, num = int(model.body_jntadr[b]), int(model.body_jntnum[b])
+            for j in range(adr, adr + num):
+                name = model.joint(j).name
+                if name not in joint_names:
+                    continue  # frozen at qpos0, where every MuJoCo joint is the identity
+                jtype = int(model.jnt_type[j])
+                axis = np.asarray(model.jnt_axis[j], dtype=float)
+                if jtype == _MJ_HINGE:
+                    jmodel = pin.JointModelRevoluteUnaligned(axis)
+                elif jtype == _MJ_SLIDE:
+                    jmodel = pin.JointModelPrismaticUnaligned(axis)
+                else:
+                    raise ValueError(
+                        f"joint {name!r} is a free or ball joint; only hinge and slide joints can be "
+                        "IK joints (leave it out of joint_names)"
+                    )
+                # MuJoCo rotates a hinge about an axis through jnt_pos (body frame) by qpos - qpos0.
+                anchor = pin.SE3(np.eye(3), np.asarray(model.jnt_pos[j], dtype=float))
+                parent_joint = pm.addJoint(parent_joint, jmodel, pending * anchor, name)
+                pending = anchor.inverse()
+                offsets[name] = float(model.qpos0[int(model.jnt_qposadr[j])])
+                limited = bool(model.jnt_limited[j])
+                lo, hi = (float(v) for v in model.jnt_range[j]) if limited else (-np.inf, np.inf)
+                limits[name] = (lo, hi)
+                periodic[name] = (not limited) and jtype == _MJ_HINGE
+        pm.addFrame(pin.Frame(_TIP_FRAME, parent_joint, 0, pending, pin.FrameType.OP_FRAME))
+        pin_order = [pm.names[j] for j in range(1, pm.njoints)]
+        if sorted(pin_order) != sorted(joint_names):
+            raise ValueError(f"joint_names {joint_names} repeat a joint or miss one of {pin_order}")
+        lower = [limits[n][0] for n in joint_names]
+        upper = [limits[n][1] for n in joint_names]
+        # Pinocchio's own limits are in its angle convention (qpos - qpos0), in its joint order.
+        pm.lowerPositionLimit = np.array([limits[n][0] - offsets[n] for n in pin_order])
+        pm.upperPositionLimit = np.array([limits[n][1] - offsets[n] for n in pin_order])
+        return cls(
+            pm,
+            pm.getFrameId(_TIP_FRAME),
+            joint_names,
+            q_offset=[offsets[n] for n in joint_names],
+            lower=lower,
+            upper=upper,
+            periodic=[periodic[n] for n in joint_names],
+            **kwargs,
+        )
+
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str,
+        tip_frame: str,
+        base_pose: Sequence[float] | None = None,
+        joint_names: Sequence[str] | None = None,
+        **kwargs: Any,
+    ) -> "KinematicChain":
+        """The chain to ``tip_frame`` of a URDF; ``base_pose`` (pose7) places the URDF root in the world.
+
+        Joints not in ``joint_names`` (by default: every joint not on the path to the tip, such as
+        gripper fingers) are locked at their neutral position.
+        """
+        try:
+            full = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as exc:
+            raise ValueError(f"cannot read URDF {path!r}: {exc}") from exc
+        fid = full.getFrameId(tip_frame)
+        if fid >= full.nframes:
+            names = [f.name for f in full.frames]
+            raise ValueError(f"frame {tip_frame!r} is not in {path!r}; frames are {names}")
+        path_joints = []
+        frame = full.frames[fid]
+        j = int(getattr(frame, "parentJoint", None) or frame.parent)  # pin 3 renamed it
+        while j != 0:
+            path_joints.append(j)
+            j = int(full.parents[j])
+        path_joints.reverse()
+        if joint_names is None:
+            joint_names = [full.names[j] for j in path_joints]
+        joint_names = list(joint_names)
+        path_names = [full.names[j] for j in path_joints]
+        unknown = [n for n in joint_names if n not in path_names]
+        if unknown:
+            raise ValueError(f"joints {unknown} are not on the path to {tip_frame!r}: {path_names}")
+        if not joint_names:
+            raise ValueError(f"frame {tip_frame!r} is fixed to the URDF root; no joint moves it")
+        lock = [j for j in range(1, full.njoints) if full.names[j] not in joint_names]
+        model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+        if base_pose is not None:
+            bp = np.asarray(base_pose, dtype=float).reshape(-1)
+            if bp.shape != (7,):
+                raise ValueError("base_pose needs 7 numbers [x, y, z, qw, qx, qy, qz]")
+            base = _se3(quat_normalize(bp[3:]), bp[:3])
+            for j in range(1, model.njoints):
+                if model.parents[j] == 0:
+                    model.jointPlacements[j] = base * model.jointPlacements[j]
+        for j in range(1, model.njoints):
+            if model.joints[j].nq != 1:
+                raise ValueError(
+                    f"joint {model.names[j]!r} has {model.joints[j].nq} configuration numbers; "
+                    "continuous (unbounded) URDF joints are not supported, give them limits"
+                )
+        return cls(model, model.getFrameId(tip_frame), joint_names, **kwargs)
+
+    # ---------------------------------------------------------------------------------------------
+    # Kinematics
+    # ---------------------------------------------------------------------------------------------
+
+    def _to_pin(self, q: Sequence[float]) -> np.ndarray:
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != (self.nq,):
+            raise ValueError(f"joint vector needs {self.nq} numbers {self.joint_names}, got {q.size}")
+        return (q - self._q_offset)[self._order]
+
+    def _from_pin(self, qp: np.ndarray) -> np.ndarray:
+        q = np.empty(self.nq)
+        q[self._order] = qp
+        return q + self._q_offset
+
+    def _placement(self, qp: np.ndarray) -> pin.SE3:
+        pin.forwardKinematics(self.model, self.data, qp)
+        return pin.updateFramePlacement(self.model, self.data, self.frame_id)
+
+    def fk(self, q: Sequence[float]) -> np.ndarray:
+        """World pose ``[x, y, z, qw, qx, qy, qz]`` of the tip at joint positions ``q``."""
+        M = self._placement(self._to_pin(q))
+        return np.r_[M.translation, mat_to_quat(M.rotation)]
+
+    def clip(self, q: Sequence[float]) -> np.ndarray:
+        """``q`` clipped to the joint limits."""
+        return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+
+    def solve(
+        self,
+        target_pose7: Sequence[float],
+        q_seed: Sequence[float],
+        iterations: int = 3,
+        damping: float = 1e-2,
+        tol_pos: float = 1e-4,
+        tol_rot: float = 1e-3,
+    ) -> IKResult:
+        """Damped least squares towards a world pose, from ``q_seed``, within the joint limits.
+
+        Each iteration solves ``(J Jᵀ + λ² I) y = e`` with ``J`` the tip Jacobian in
+        LOCAL_WORLD_ALIGNED axes and ``e = [p* - p, log3(R* Rᵀ)]``, then clips to the limits.
+        """
+        seed = np.asarray(q_seed, dtype=float).reshape(-1)
+        if seed.shape != (self.nq,):
+            raise ValueError(f"q_seed needs {self.nq} numbers {self.joint_names}, got {seed.size}")
+        seed = self.clip(seed)
+        target = np.asarray(target_pose7, dtype=float).reshape(-1)
+        if (
+            target.shape != (7,)
+            or not np.all(np.isfinite(target))
+            or not np.any(target[3:])
+            or not np.all(np.isfinite(seed))
+        ):
+            return IKResult(q=seed, success=False, position_error_m=float("inf"),
+                            rotation_error_rad=float("inf"), iterations=0)
+        p_t = target[:3]
+        R_t = quat_to_mat(target[3:])
+        lo = (self.lower - self._q_offset)[self._order]
+        hi = (self.upper - self._q_offset)[self._order]
+        lam2 = float(damping) ** 2
+        qp = self._to_pin(seed)
+        done = 0
+        model, data, fid = self.model, self.data, self.frame_id
+        while True:
+            last = done >= iterations
+            # One kinematics pass serves both the error and (unless this is the last look) the Jacobian.
+            if last:
+                pin.forwardKinematics(model, data, qp)
+            else:
+                pin.computeJointJacobians(model, data, qp)
+            M = pin.updateFramePlacement(model, data, fid)
+            e = np.r_[p_t - M.translation, pin.log3(R_t @ M.rotation.T)]
+            pos_err = float(np.linalg.norm(e[:3]))
+            rot_err = float(np.linalg.norm(e[3:]))
+            if last or (pos_err < tol_pos and rot_err < tol_rot):
+                break
+            J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            step = J.T @ np.linalg.solve(J @ J.T + lam2 * self._eye6, e)
+            qp = np.clip(qp + step, lo, hi)
+            done += 1
+        ok = bool(
+            np.isfinite(pos_err)
+            and pos_err <= max(tol_pos, self.success_position_m)
+            and rot_err <= max(tol_rot, self.success_rotation_rad)
+        )
+        return IKResult(q=self._from_pin(qp), success=ok, position_error_m=pos_err,
+                        rotation_error_rad=rot_err, iterations=done)
+
+
+def _mj_body_id(model: Any, name: str) -> int:
+    try:
+        return int(model.body(name).id)
+    except KeyError:
+        names = [model.body(i).name for i in range(model.nbody)]
+        raise ValueError(f"body {name!r} is not in the MuJoCo model; bodies are {names}") from None
+
+
+__all__ = ["DEFAULT_SUCCESS_POSITION_M", "DEFAULT_SUCCESS_ROTATION_RAD", "KinematicChain"]

@@ -1,0 +1,230 @@
+import importlib.util
+import os
+import pathlib
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from roboicl_core.geometry import accumulate_pose, quat_to_mat  # noqa: E402
+from roboicl_core.kinematics import KinematicChain  # noqa: E402
+from roboicl_core.types import IKResult  # noqa: E402
+from toy_arm import HOME_Q, JOINTS, TOY_ARM_XML  # noqa: E402
+
+
+def _package_dir(name: str) -> pathlib.Path:
+    spec = importlib.util.find_spec(name)
+    if spec is None:
+        pytest.skip(f"{name} is not installed")
+    return pathlib.Path(spec.submodule_search_locations[0])
+
+
+ALOHA_XML = "bimanual_viperx_transfer_cube.xml"
+PANDA_URDF = "models/assets/bullet_data/panda_description/urdf/panda_arm_hand.urdf"
+PANDA_MJCF = "models/assets/robots/panda/robot.xml"
+
+
+@pytest.fixture(scope="module")
+def toy():
+    m = mujoco.MjModel.from_xml_string(TOY_ARM_XML)
+    return m, mujoco.MjData(m), KinematicChain.from_mujoco(m, "base", "link6", JOINTS)
+
+
+@pytest.fixture(scope="module")
+def aloha():
+    path = _package_dir("gym_aloha") / "assets" / ALOHA_XML  # never import gym_aloha itself
+    m = mujoco.MjModel.from_xml_path(str(path))
+    return m, mujoco.MjData(m)
+
+
+def mujoco_pose(m, d, chain, q, body):
+    d.qpos[:] = m.qpos0
+    for name, v in zip(chain.joint_names, q):
+        d.qpos[m.jnt_qposadr[m.joint(name).id]] = v
+    mujoco.mj_kinematics(m, d)
+    b = m.body(body).id
+    return d.xpos[b].copy(), d.xmat[b].reshape(3, 3).copy()
+
+
+def assert_fk_matches(m, d, chain, body, n=30, atol=1e-9, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        q = rng.uniform(chain.lower, chain.upper)
+        pose = chain.fk(q)
+        p, R = mujoco_pose(m, d, chain, q, body)
+        assert np.allclose(pose[:3], p, atol=atol)
+        assert np.allclose(quat_to_mat(pose[3:]), R, atol=atol)
+
+
+def test_toy_arm_fk_matches_mujoco(toy):
+    m, d, chain = toy
+    assert chain.joint_names == JOINTS and chain.nq == 6
+    assert np.allclose(chain.lower, [-3, -2, -2.5, -3, -2, -3])
+    assert np.allclose(chain.upper, [3, 2, 2.5, 3, 2, 3])
+    assert_fk_matches(m, d, chain, "link6")
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_aloha_fk_matches_mujoco(aloha, side):
+    m, d = aloha
+    chain = KinematicChain.from_mujoco(m, f"vx300s_{side}", f"vx300s_{side}/gripper_link")
+    assert chain.joint_names == tuple(
+        f"vx300s_{side}/{j}"
+        for j in ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+    )
+    assert_fk_matches(m, d, chain, f"vx300s_{side}/gripper_link")
+
+
+def test_joint_subset_and_order_are_honoured(toy):
+    m, d, _ = toy
+    names = ("j3", "j1", "j2")
+    chain = KinematicChain.from_mujoco(m, "base", "link6", names)
+    assert chain.joint_names == names and chain.nq == 3
+    q = np.array([0.4, -0.7, 0.2])
+    p, R = mujoco_pose(m, d, chain, q, "link6")  # the other joints stay at qpos0
+    pose = chain.fk(q)
+    assert np.allclose(pose[:3], p, atol=1e-12)
+    assert np.allclose(quat_to_mat(pose[3:]), R, atol=1e-12)
+
+
+def test_joint_anchor_reference_angle_and_static_parents():
+    # A displaced hinge anchor, a non-zero ref (MuJoCo rotates by qpos - qpos0) and a rotated,
+    # displaced static parent of the root body.
+    xml = """
+    <mujoco><worldbody>
+      <body name="stand" pos="0.5 -0.2 0.3" euler="0.3 0.2 0.1">
+        <body name="root" pos="0.1 0 0" quat="0.7071068 0 0 0.7071068">
+          <body name="a" pos="0 0 0.2">
+            <joint name="ja" axis="0 1 0" pos="0 0 -0.05" ref="0.4" range="-2 2"/>
+            <geom size="0.02"/>
+            <body name="b" pos="0.2 0 0" euler="0 0.5 0">
+              <joint name="jb" axis="1 1 0"/>
+              <joint name="jc" type="slide" axis="0 0 1" range="-0.1 0.1"/>
+              <geom size="0.02"/>
+              <body name="tip" pos="0.1 0.05 0"><geom size="0.01"/></body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    chain = KinematicChain.from_mujoco(m, "root", "tip")
+    assert chain.joint_names == ("ja", "jb", "jc")
+    assert chain.periodic.tolist() == [False, True, False]  # jb has no range
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q = np.array([rng.uniform(-2, 2), rng.uniform(-4, 4), rng.uniform(-0.1, 0.1)])
+        p, R = mujoco_pose(m, d, chain, q, "tip")
+        pose = chain.fk(q)
+        assert np.allclose(pose[:3], p, atol=1e-12)
+        assert np.allclose(quat_to_mat(pose[3:]), R, atol=1e-12)
+
+
+def test_bad_bodies_and_joints_name_the_fix(toy):
+    m, _, _ = toy
+    with pytest.raises(ValueError, match="not in the MuJoCo model"):
+        KinematicChain.from_mujoco(m, "base", "gripper")
+    with pytest.raises(ValueError, match="not below root"):
+        KinematicChain.from_mujoco(m, "link6", "link2")
+    with pytest.raises(ValueError, match="not on the path"):
+        KinematicChain.from_mujoco(m, "base", "link3", ("j1", "j5"))
+
+
+def test_ik_reaches_a_per_step_target_in_three_iterations(toy):
+    _, _, chain = toy
+    start = chain.fk(HOME_Q)
+    target = accumulate_pose(start, [0.02, 0, 0, 0, 0, 0.1])
+    res = chain.solve(target, HOME_Q)
+    assert isinstance(res, IKResult)
+    assert res.success and res.iterations <= 3
+    assert res.position_error_m < 1e-4 and res.rotation_error_rad < 1e-3
+    reached = chain.fk(res.q)
+    assert np.linalg.norm(reached[:3] - target[:3]) == pytest.approx(res.position_error_m, abs=1e-9)
+    # Already at the target: no iteration is spent.
+    again = chain.solve(reached, res.q)
+    assert again.iterations == 0 and again.success
+
+
+def test_ik_on_the_aloha_arm(aloha):
+    m, d = aloha
+    chain = KinematicChain.from_mujoco(m, "vx300s_left", "vx300s_left/gripper_link")
+    adr = [m.jnt_qposadr[m.joint(n).id] for n in chain.joint_names]
+    q0 = m.key_qpos[0][adr]
+    target = accumulate_pose(chain.fk(q0), [0.02, 0, 0, 0, 0, 0.1])
+    res = chain.solve(target, q0)
+    assert res.success and res.position_error_m < 1e-4 and res.rotation_error_rad < 1e-3
+
+
+def test_ik_stays_within_joint_limits(toy):
+    _, _, chain = toy
+    q = HOME_Q.copy()
+    target = accumulate_pose(chain.fk(q), [0, 0, -0.5, 0, 0, 0])  # into the floor, far from reach
+    for _ in range(20):
+        q = chain.solve(target, q, iterations=5).q
+        assert np.all(q >= chain.lower - 1e-12) and np.all(q <= chain.upper + 1e-12)
+
+
+def test_ik_failure_is_reported_not_raised(toy):
+    _, _, chain = toy
+    far = np.array([3.0, 0, 0.2, 1, 0, 0, 0])
+    res = chain.solve(far, HOME_Q)
+    assert not res.success and res.position_error_m > 1.0
+    assert np.all(np.isfinite(res.q))
+    for bad in ([np.nan, 0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0], [0, 0, 0]):
+        res = chain.solve(bad, HOME_Q)
+        assert not res.success and res.position_error_m == float("inf")
+        assert np.array_equal(res.q, HOME_Q)
+
+
+def test_success_bound_is_configurable(toy):
+    m, _, _ = toy
+    target = accumulate_pose(
+        KinematicChain.from_mujoco(m, "base", "link6").fk(HOME_Q), [0.02, 0, 0, 0, 0, 0.1]
+    )
+    loose = KinematicChain.from_mujoco(m, "base", "link6", success_position_m=0.05)
+    strict = KinematicChain.from_mujoco(m, "base", "link6", success_position_m=1e-9,
+                                        success_rotation_rad=1e-9)
+    one_loose = loose.solve(target, HOME_Q, iterations=1)
+    one_strict = strict.solve(target, HOME_Q, iterations=1)
+    assert one_loose.position_error_m == pytest.approx(one_strict.position_error_m)
+    assert one_loose.success and not one_strict.success
+    # The solver tolerance is a floor for the success bound.
+    assert strict.solve(target, HOME_Q, iterations=20).success
+
+
+def test_panda_urdf_matches_robosuite_mjcf_and_base_pose_moves_it():
+    root = _package_dir("robosuite")
+    urdf = str(root / PANDA_URDF)
+    chain = KinematicChain.from_urdf(urdf, "panda_link7")
+    assert chain.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))  # fingers locked
+    m = mujoco.MjModel.from_xml_path(str(root / PANDA_MJCF))
+    mj_chain = KinematicChain.from_mujoco(m, "link0", "link7")
+    rng = np.random.default_rng(2)
+    base = np.array([0.1, -0.2, 0.9, np.cos(0.4), 0, 0, np.sin(0.4)])  # yaw 0.8 rad
+    moved = KinematicChain.from_urdf(urdf, "panda_link7", base_pose=base)
+    Rb = quat_to_mat(base[3:])
+    for _ in range(10):
+        q = rng.uniform(chain.lower, chain.upper)
+        a, b, c = chain.fk(q), mj_chain.fk(q), moved.fk(q)
+        assert np.allclose(a[:3], b[:3], atol=1e-9)
+        assert np.allclose(quat_to_mat(a[3:]), quat_to_mat(b[3:]), atol=1e-9)
+        assert np.allclose(c[:3], base[:3] + Rb @ a[:3], atol=1e-12)
+        assert np.allclose(quat_to_mat(c[3:]), Rb @ quat_to_mat(a[3:]), atol=1e-12)
+    hand = KinematicChain.from_urdf(urdf, "panda_hand", base_pose=base)
+    q0 = np.array([0, -0.5, 0, -2.2, 0, 1.8, 0.78])
+    target = accumulate_pose(hand.fk(q0), [0.02, 0, 0, 0, 0, 0.1])
+    res = hand.solve(target, q0)
+    assert res.success and res.position_error_m < 1e-4
+    with pytest.raises(ValueError, match="not in"):
+        KinematicChain.from_urdf(urdf, "panda_gripper_tip")
+
+
+def test_wrong_vector_lengths_raise(toy):
+    _, _, chain = toy
+    with pytest.raises(ValueError, match="6 numbers"):
+        chain.fk([0, 0, 0])
+    with pytest.raises(ValueError, match="6 numbers"):
+        chain.solve(chain.fk(HOME_Q), [0, 0])
