@@ -1,0 +1,272 @@
+"""Camera mosaics and the one JPEG path every request image goes through.
+
+TRAIN frames (stored per camera as JPEG) and LIVE frames (raw RGB from the embodiment) are both
+joined left to right in ``spec.cameras`` order and encoded by ``encode_jpeg`` at quality 90 with
+4:4:4 chroma, so a demonstration frame and a live frame of the same scene follow the same path.
+
+``ImageCache`` keys encoded mosaics by a SHA-256 of the raw pixels, so an unchanged observation
+keeps byte-identical JPEG bytes in every request (the provider's prompt cache depends on it), and
+memoises by observation identity so a request built from already-seen observations re-hashes
+nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import weakref
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from .types import EmbodimentSpec, Observation
+
+JPEG_QUALITY = 90
+#: cv2's IMWRITE_JPEG_SAMPLING_FACTOR value for 4:4:4 (no chroma subsampling): 1x1 for Y, Cb, Cr.
+SAMPLING_444 = 0x111111
+
+
+@dataclass(frozen=True)
+class EncodedImage:
+    """A JPEG and its content address (SHA-256 of the JPEG bytes)."""
+
+    jpeg: bytes = field(repr=False)
+    sha256: str
+    width: int
+    height: int
+
+    @classmethod
+    def from_jpeg(cls, jpeg: bytes) -> "EncodedImage":
+        width, height, _ = jpeg_info(jpeg)
+        return cls(jpeg, hashlib.sha256(jpeg).hexdigest(), width, height)
+
+
+class ImageShapeError(ValueError):
+    """A camera image whose shape does not match the embodiment's camera spec."""
+
+
+def mosaic(images: Mapping[str, np.ndarray], spec: EmbodimentSpec) -> np.ndarray:
+    """Cameras joined left to right in ``spec.cameras`` order (a ``H x sum(W) x 3`` uint8 array).
+
+    The bimanual arms give a 1920x480 triptych (left wrist | head | right wrist), the Franka a
+    1280x480 pair; nothing is resized or padded, so a size mismatch is an error, not a repair.
+    """
+    tiles = []
+    for cam in spec.cameras:
+        if cam.name not in images:
+            raise ImageShapeError(
+                f"observation has no image for camera {cam.name!r} (has {sorted(images)}); "
+                f"render every camera in spec.cameras at decision points."
+            )
+        img = np.asarray(images[cam.name])
+        if img.dtype != np.uint8 or img.shape != (cam.height, cam.width, 3):
+            raise ImageShapeError(
+                f"camera {cam.name!r} gave a {img.dtype} array of shape {img.shape}; the spec "
+                f"expects uint8 ({cam.height}, {cam.width}, 3). Render at the CameraSpec size."
+            )
+        tiles.append(img)
+    if not tiles:
+        raise ImageShapeError(f"embodiment {spec.name!r} has no cameras; a mosaic needs at least one.")
+    heights = {t.shape[0] for t in tiles}
+    if len(heights) > 1:
+        raise ImageShapeError(
+            f"cameras of {spec.name!r} have heights {sorted(heights)}; a left-to-right mosaic needs "
+            f"one height. Give every CameraSpec the same height."
+        )
+    return tiles[0] if len(tiles) == 1 else np.concatenate(tiles, axis=1)
+
+
+def camera_offsets(spec: EmbodimentSpec) -> dict[str, int]:
+    """Horizontal pixel offset of each camera's tile inside the mosaic."""
+    out, x = {}, 0
+    for cam in spec.cameras:
+        out[cam.name] = x
+        x += cam.width
+    return out
+
+
+def mosaic_size(spec: EmbodimentSpec) -> tuple[int, int]:
+    """``(width, height)`` of the mosaic."""
+    return sum(c.width for c in spec.cameras), max((c.height for c in spec.cameras), default=0)
+
+
+def _cv2() -> Any:
+    import cv2  # imported lazily: ~0.1 s, and only image work needs it
+
+    return cv2
+
+
+_CV2_444: bool | None = None
+
+
+def _cv2_supports_444() -> bool:
+    """Whether this OpenCV writes 4:4:4 when asked (checked once, by reading the SOF back)."""
+    global _CV2_444
+    if _CV2_444 is None:
+        cv2 = _cv2()
+        flag = getattr(cv2, "IMWRITE_JPEG_SAMPLING_FACTOR", None)
+        ok = False
+        if flag is not None:
+            done, buf = cv2.imencode(
+                ".jpg", np.zeros((8, 16, 3), np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90, flag, SAMPLING_444]
+            )
+            ok = bool(done) and jpeg_info(buf.tobytes())[2] == ((1, 1), (1, 1), (1, 1))
+        _CV2_444 = ok
+    return _CV2_444
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    """Baseline JPEG of an ``HxWx3`` uint8 RGB array, 4:4:4 chroma (no subsampling)."""
+    rgb = np.ascontiguousarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ImageShapeError(f"encode_jpeg needs an HxWx3 uint8 RGB array, got {rgb.dtype} {rgb.shape}")
+    if _cv2_supports_444():
+        cv2 = _cv2()
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        done, buf = cv2.imencode(
+            ".jpg",
+            bgr,
+            [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_SAMPLING_FACTOR, SAMPLING_444],
+        )
+        if not done:
+            raise RuntimeError("OpenCV failed to encode a JPEG")
+        return buf.tobytes()
+    # Fallback for OpenCV builds without the sampling flag: Pillow's subsampling=0 is 4:4:4.
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(rgb, "RGB").save(out, format="JPEG", quality=int(quality), subsampling=0)
+    return out.getvalue()
+
+
+def decode_jpeg(data: bytes) -> np.ndarray:
+    """``HxWx3`` uint8 RGB pixels of a JPEG."""
+    cv2 = _cv2()
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"not a decodable JPEG ({len(data)} bytes)")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def jpeg_info(data: bytes) -> tuple[int, int, tuple[tuple[int, int], ...]]:
+    """``(width, height, per-component (h, v) sampling factors)`` read from the JPEG's SOF marker."""
+    if data[:2] != b"\xff\xd8":
+        raise ValueError("not a JPEG (no SOI marker)")
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            raise ValueError(f"corrupt JPEG marker at byte {i}")
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker in (0xC0, 0xC1, 0xC2, 0xC3):
+            seg = data[i + 4 : i + 2 + length]
+            height = int.from_bytes(seg[1:3], "big")
+            width = int.from_bytes(seg[3:5], "big")
+            comps = seg[5]
+            factors = tuple(
+                (seg[6 + 3 * k + 1] >> 4, seg[6 + 3 * k + 1] & 0x0F) for k in range(comps)
+            )
+            return width, height, factors
+        i += 2 + length
+    raise ValueError("JPEG has no SOF marker")
+
+
+def pixel_key(images: Mapping[str, np.ndarray], spec: EmbodimentSpec, quality: int) -> str:
+    """SHA-256 content key over the raw pixels of every camera, in mosaic order."""
+    h = hashlib.sha256()
+    h.update(f"q{quality}".encode())
+    for cam in spec.cameras:
+        img = np.ascontiguousarray(images[cam.name]) if cam.name in images else None
+        if img is None:
+            h.update(f"|{cam.name}:missing".encode())
+            continue
+        h.update(f"|{cam.name}:{img.dtype.str}:{img.shape}".encode())
+        h.update(img.data)
+    return h.hexdigest()
+
+
+class ImageCache:
+    """Encoded mosaics keyed by the SHA-256 of their raw pixels (LRU-bounded).
+
+    ``encode_observation`` also memoises by observation identity, so building a request from
+    observations the cache has already seen costs a dictionary lookup, not a hash of megabytes of
+    pixels. This relies on ``Observation`` being a frozen snapshot: its image arrays must not be
+    written after the observation is handed out (an embodiment that renders into a reused buffer
+    must copy it into the observation).
+    """
+
+    def __init__(self, quality: int = JPEG_QUALITY, max_entries: int = 4096) -> None:
+        self.quality = int(quality)
+        self.max_entries = int(max_entries)
+        self._by_content: OrderedDict[str, EncodedImage] = OrderedDict()
+        self._by_identity: dict[int, tuple[weakref.ref, str, EncodedImage]] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._by_content)
+
+    def encode(self, images: Mapping[str, np.ndarray], spec: EmbodimentSpec) -> EncodedImage:
+        """The mosaic of ``images`` as a JPEG, encoded once per distinct pixel content."""
+        key = pixel_key(images, spec, self.quality)
+        found = self._by_content.get(key)
+        if found is not None:
+            self._by_content.move_to_end(key)
+            self.hits += 1
+            return found
+        self.misses += 1
+        jpeg = encode_jpeg(mosaic(images, spec), self.quality)
+        width, height = mosaic_size(spec)
+        encoded = EncodedImage(jpeg, hashlib.sha256(jpeg).hexdigest(), width, height)
+        self._by_content[key] = encoded
+        while len(self._by_content) > self.max_entries:
+            self._by_content.popitem(last=False)
+        return encoded
+
+    def encode_observation(self, observation: Observation, spec: EmbodimentSpec) -> EncodedImage:
+        """``encode(observation.images)``, memoised on the observation object itself."""
+        oid = id(observation)
+        memo = self._by_identity.get(oid)
+        if memo is not None and memo[0]() is observation and memo[1] == spec.name:
+            self.hits += 1
+            return memo[2]
+        if not observation.images:
+            raise ImageShapeError(
+                f"observation at step {observation.step} was taken without rendering; decision "
+                f"points need observe(render=True)."
+            )
+        encoded = self.encode(observation.images, spec)
+        ref = weakref.ref(observation, lambda r, oid=oid: self._forget(oid, r))
+        self._by_identity[oid] = (ref, spec.name, encoded)
+        return encoded
+
+    def _forget(self, oid: int, ref: weakref.ref) -> None:
+        memo = self._by_identity.get(oid)
+        if memo is not None and memo[0] is ref:
+            del self._by_identity[oid]
+
+    def encode_jpegs(self, frames: Mapping[str, bytes], spec: EmbodimentSpec) -> EncodedImage:
+        """The TRAIN path: decode stored per-camera JPEGs, then mosaic and encode exactly like LIVE."""
+        return self.encode({name: decode_jpeg(data) for name, data in frames.items()}, spec)
+
+
+__all__ = [
+    "JPEG_QUALITY",
+    "EncodedImage",
+    "ImageCache",
+    "ImageShapeError",
+    "camera_offsets",
+    "decode_jpeg",
+    "encode_jpeg",
+    "jpeg_info",
+    "mosaic",
+    "mosaic_size",
+    "pixel_key",
+]

@@ -1,0 +1,199 @@
+"""LIVE interaction memory: which committed interactions a request shows in full.
+
+A selector is a pure function of the committed interactions, the current step, the step limit T
+and the slot count B. It returns the indices shown in full and the subset that stays fixed for
+the rest of the episode (the request builder may cache-mark those). Everything not shown is
+folded by the builder into merged ``<TRAJECTORY_GAP>`` records (REFERENCE_SPEC §3.1).
+
+Built-ins:
+
+* ``anchored`` (the paper): B−1 fixed anchors at ``⌊iT/B⌋`` plus the latest interaction;
+* ``first_recent`` (the paper's ablation): the first interaction plus the latest B−1;
+* ``full``: every interaction (unbounded; the image cap decides whether it fits);
+* ``none``: no interaction in full; the request shows gaps and the current observation only.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+from .contracts import MemorySelection, MemorySelector
+from .types import Interaction
+
+
+def anchor_schedule(max_steps: int, slots: int) -> tuple[int, ...]:
+    """The B−1 fixed anchor targets ``⌊iT/B⌋, i = 0..B−2``, deduplicated and sorted.
+
+    T=700, B=5 gives (0, 140, 280, 420); T=1050, B=12 gives (0, 87, 175, ..., 875).
+    """
+    if slots < 1:
+        raise ValueError(f"memory slots B={slots} is not valid; anchored memory needs B >= 1.")
+    if max_steps < 1:
+        raise ValueError(f"step limit T={max_steps} is not valid; it must be >= 1.")
+    return tuple(sorted({i * max_steps // slots for i in range(slots - 1)}))
+
+
+def check_committed(interactions: Sequence[Interaction]) -> None:
+    """Committed interactions are positive-length and chronological (the episode loop's promise)."""
+    prev_end = 0
+    for j, it in enumerate(interactions):
+        assert it.end_step > it.start_step, (
+            f"interaction {j} spans [{it.start_step}, {it.end_step}]: only positive-length executed "
+            f"transitions may be committed; zero-step exchanges stay in the request tail"
+        )
+        assert it.start_step >= prev_end, (
+            f"interaction {j} starts at {it.start_step}, before the previous one ended at {prev_end}"
+        )
+        prev_end = it.end_step
+
+
+def _latest(interactions: Sequence[Interaction], current_step: int) -> int | None:
+    for j in range(len(interactions) - 1, -1, -1):
+        if interactions[j].end_step <= current_step:
+            return j
+    return None
+
+
+class AnchoredSelector:
+    """B−1 fixed temporal anchors plus the latest interaction (deduplicated).
+
+    A chunk ``[s, e]`` holds anchor ``a`` when ``s < a <= e``; anchor 0 is held by the first
+    chunk that starts at 0. Each anchor is held by the first chunk that satisfies this, so an
+    anchor chunk never changes once committed and is reported as ``stable``. When T/B < H one
+    chunk may hold several anchors, so fewer than B chunks can be shown.
+    """
+
+    name = "anchored"
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        check_committed(interactions)
+        anchors = anchor_schedule(max_steps, slots)
+        held: set[int] = set()
+        for a in anchors:
+            for j, it in enumerate(interactions):
+                if (it.start_step < a <= it.end_step) or (a == 0 and it.start_step == 0):
+                    held.add(j)
+                    break
+        shown = set(held)
+        latest = _latest(interactions, current_step)
+        if latest is not None:
+            shown.add(latest)
+        return MemorySelection(shown=tuple(sorted(shown)), stable=tuple(sorted(held)))
+
+    def max_shown(self, slots: int) -> int | None:
+        return slots
+
+    def max_images(self, slots: int) -> int:
+        """Worst-case LIVE observation images: 2 per shown chunk; the current one is the latest's end."""
+        return 2 * slots
+
+
+class FirstRecentSelector:
+    """The first interaction plus the latest B−1 (the paper's recent-memory ablation)."""
+
+    name = "first_recent"
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        check_committed(interactions)
+        if slots < 1:
+            raise ValueError(f"memory slots B={slots} is not valid; first_recent needs B >= 1.")
+        latest = _latest(interactions, current_step)
+        if latest is None:
+            return MemorySelection(shown=(), stable=())
+        recent = range(max(0, latest - (slots - 1) + 1), latest + 1) if slots > 1 else range(0)
+        shown = sorted({0, *recent})
+        return MemorySelection(shown=tuple(shown), stable=(0,))
+
+    def max_shown(self, slots: int) -> int | None:
+        return slots
+
+    def max_images(self, slots: int) -> int:
+        # With B=1 only the first chunk is shown, so the current observation is one more image.
+        return 2 * slots if slots > 1 else 3
+
+
+class FullSelector:
+    """Every committed interaction, all of them stable."""
+
+    name = "full"
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        check_committed(interactions)
+        everything = tuple(range(len(interactions)))
+        return MemorySelection(shown=everything, stable=everything)
+
+    def max_shown(self, slots: int) -> int | None:
+        return None
+
+
+class NoMemorySelector:
+    """No interaction in full: omitted history is one gap (with its notes), then the current view."""
+
+    name = "none"
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        check_committed(interactions)
+        return MemorySelection(shown=(), stable=())
+
+    def max_shown(self, slots: int) -> int | None:
+        return 0
+
+    def max_images(self, slots: int) -> int:
+        return 1
+
+
+def _factory(cls: type) -> Callable[..., MemorySelector]:
+    def make(**options: Any) -> MemorySelector:
+        if options:
+            raise TypeError(
+                f"memory selector {cls.name!r} takes no options, got {sorted(options)}; remove "
+                f"them from conf/memory/{cls.name}.yaml or the command line."
+            )
+        return cls()
+
+    make.__name__ = f"make_{cls.name}"
+    make.__doc__ = cls.__doc__
+    return make
+
+
+SELECTORS: dict[str, Callable[..., MemorySelector]] = {
+    cls.name: _factory(cls)
+    for cls in (AnchoredSelector, FirstRecentSelector, FullSelector, NoMemorySelector)
+}
+
+
+def live_image_bound(selector: MemorySelector, slots: int, nominal_chunks: int) -> int:
+    """Worst-case LIVE observation images a selector can put in one request.
+
+    Selectors may define ``max_images(slots)``; otherwise two images per shown chunk plus the
+    current observation. An unbounded selector (``max_shown`` is ``None``) shows every chunk, so
+    adjacent chunks share endpoints: it is estimated as ``nominal_chunks + 1`` (T/H full-length
+    chunks). The request builder still counts every request exactly and refuses one over the cap.
+    """
+    exact = getattr(selector, "max_images", None)
+    if callable(exact):
+        return int(exact(slots))
+    shown = selector.max_shown(slots)
+    if shown is None:
+        return nominal_chunks + 1
+    return 2 * shown + 1
+
+
+__all__ = [
+    "SELECTORS",
+    "AnchoredSelector",
+    "FirstRecentSelector",
+    "FullSelector",
+    "NoMemorySelector",
+    "anchor_schedule",
+    "check_committed",
+    "live_image_bound",
+]
