@@ -29,7 +29,7 @@ from typing import Any, Iterator, Sequence, Union
 
 import numpy as np
 
-from .geometry import accumulate_pose
+from .geometry import accumulate_pose, pose_delta
 from .grammar import act_arguments, command_json, ledger_sha256, tracking_json
 from .images import EncodedImage, ImageCache
 from .types import (
@@ -473,8 +473,54 @@ def _synthetic_receipt(
     return receipt.to_json()
 
 
+def _target_rows(traj: Trajectory, spec: EmbodimentSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Rows rebuilt from recorded absolute targets (REFERENCE_SPEC §4.1, §9 item 19).
+
+    ``first[f]`` moves from the observed pose at ``f`` to target ``f`` (a window's first row);
+    ``chain[f]`` moves from target ``f-1`` to target ``f`` (every later row). Accumulating a
+    window's rows from its observed start state therefore reproduces the recorded targets.
+    """
+    n = len(traj.targets)
+    first = np.zeros((n, spec.action_dim))
+    chain = np.zeros((n, spec.action_dim))
+    for i, arm in enumerate(spec.arms):
+        sl = spec.arm_slice(i)
+        for f in range(n):
+            target = traj.targets[f][arm.name]
+            first[f, sl.start : sl.start + 6] = pose_delta(traj.states[f].arms[arm.name].ee_pose, target.pose)
+            if f > 0:
+                prev = traj.targets[f - 1][arm.name].pose
+                chain[f, sl.start : sl.start + 6] = pose_delta(prev, target.pose)
+            first[f, sl.start + 6] = chain[f, sl.start + 6] = target.gripper
+    return first, chain
+
+
+def window_rows(traj: Trajectory, spec: EmbodimentSpec, start: int, horizon: int) -> np.ndarray:
+    """The ``horizon`` action rows of the window at ``start``, unrounded and never clipped."""
+    if traj.targets is None:
+        return np.asarray(traj.actions, dtype=float)[start : start + horizon]
+    first, chain = _target_rows(traj, spec)
+    return np.concatenate([first[start : start + 1], chain[start + 1 : start + horizon]])
+
+
+def window_valid_mask(traj: Trajectory, spec: EmbodimentSpec, horizon: int) -> np.ndarray:
+    """Valid starts ``0..N−1−H``, judged on the rows each window would really carry."""
+    if traj.targets is None:
+        return valid_starts(traj.actions, spec, horizon)
+    first, chain = _target_rows(traj, spec)
+    chain_ok = valid_rows(chain, spec)
+    chain_ok[0] = True  # row 0 never follows a target inside a window
+    bad = np.concatenate([[0], np.cumsum(~chain_ok)])
+    n_starts = len(first) - horizon + 1
+    if n_starts <= 0:
+        return np.zeros(0, dtype=bool)
+    starts = np.arange(n_starts)
+    inner_ok = (bad[starts + horizon] - bad[starts + 1]) == 0
+    return valid_rows(first, spec)[:n_starts] & inner_ok
+
+
 def _select(method: str, traj: Trajectory, spec: EmbodimentSpec, horizon: int, count: int) -> list[int]:
-    valid = valid_starts(traj.actions, spec, horizon)
+    valid = window_valid_mask(traj, spec, horizon)
     n = traj.num_frames
     if method == "uniform":
         return select_windows(n, horizon, count, valid)
@@ -508,7 +554,6 @@ def build_train_episode(
             f"{spec.max_translation_m} m / {spec.max_rotation_rad} rad per step): {exc}"
         ) from None
     eid = traj.episode_id
-    acts = np.asarray(traj.actions, dtype=float)
     observations: dict[int, TrainObservation] = {}
 
     def observation(f: int) -> TrainObservation:
@@ -522,7 +567,7 @@ def build_train_episode(
     prev_end: int | None = None
     for k, s in enumerate(starts):
         e = s + horizon
-        rows = np.round(acts[s:e], ROW_DECIMALS)
+        rows = np.round(window_rows(traj, spec, s, horizon), ROW_DECIMALS)
         _row_contract(rows, spec, where, s)
         if prev_end is not None and s > prev_end:
             records.append(TrajectoryGap("TRAIN", "unshown", prev_end, s, episode_id=eid))
@@ -649,5 +694,7 @@ __all__ = [
     "train_call_id",
     "uniform_targets",
     "valid_rows",
+    "window_rows",
+    "window_valid_mask",
     "valid_starts",
 ]

@@ -17,7 +17,6 @@ without limits, whose differences the continuity guard wraps at 2π.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -25,6 +24,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .grammar import command_json, ledger_sha256  # one implementation for TRAIN and LIVE
 from .geometry import accumulate_pose, orientation_error, wrap_angle
 from .types import (
     ARM_ACTION_WIDTH,
@@ -222,25 +222,6 @@ def parse_act(
 # --------------------------------------------------------------------------------------------------
 # Receipt helpers
 # --------------------------------------------------------------------------------------------------
-
-
-def ledger_sha256(ledger: list[dict]) -> str:
-    """SHA-256 hex of ``json.dumps(ledger, sort_keys=True)`` (default separators; ``[]`` when empty)."""
-    return hashlib.sha256(json.dumps(ledger, sort_keys=True).encode("utf-8")).hexdigest()
-
-
-def _f32_list(values: Any) -> list[float]:
-    return [float(v) for v in np.asarray(values, dtype=np.float32).ravel()]
-
-
-def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> dict[str, list[float]]:
-    """The converted absolute targets of one step, float32 precision, keyed like the robot state."""
-    out: dict[str, list[float]] = {}
-    for arm in spec.arms:
-        cmd = commands[arm.name]
-        out[f"{arm.state_prefix}ee_pose"] = _f32_list(cmd.pose)
-        out[f"{arm.state_prefix}ee_joint_state"] = _f32_list([cmd.gripper])
-    return out
 
 
 def tracking_residual(
