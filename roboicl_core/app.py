@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from . import plugins
@@ -41,10 +42,13 @@ def check_before_start(settings: RunSettings) -> None:
 
 
 def run_command(cfg: DictConfig) -> float | None:
+    from .evaluate import make_model
+
     data = OmegaConf.to_container(cfg, resolve=True)
     try:
         settings = resolve(data, plugins.registry())
         check_before_start(settings)
+        model = make_model(settings) if settings.command == "run" else None
     except (ConfigError, LookupError, ValueError) as exc:
         raise UserError(str(exc)) from None
     run_dir = Path(settings.run_dir)
@@ -54,14 +58,14 @@ def run_command(cfg: DictConfig) -> float | None:
     atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     if settings.command == "record":
         return _record(settings)
-    return _run(settings)
+    return _run(settings, model)
 
 
-def _run(settings: RunSettings) -> float | None:
+def _run(settings: RunSettings, model: Any) -> float | None:
     from .evaluate import run_suite
     from .report import console_summary, write_reports
 
-    rows = run_suite(settings)
+    rows = run_suite(settings, model=model)
     summary = write_reports(settings.run_dir)
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")

@@ -192,7 +192,8 @@ class EpisodeArtifacts:
         data = {
             "call": None
             if reply.call is None
-            else {"call_id": reply.call.call_id, "arguments": reply.call.arguments},
+            else {"call_id": reply.call.call_id, "arguments": reply.call.arguments,
+                  "reasoning": list(reply.call.reasoning)},
             "error": reply.error,
             "usage": reply.usage.to_json(),
             "raw": reply.raw,

@@ -111,7 +111,12 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
     return build_train_bundle(trajectories, spec, horizon, settings.blocks_per_demo, method=method)
 
 
-def run_suite(settings: RunSettings, progress: bool = True) -> list[dict[str, Any]]:
+def make_model(settings: RunSettings) -> Any:
+    """The model backend; constructing it checks keys and options before any episode starts."""
+    return plugins.registry().get("model", settings.model)(**settings.model_options)
+
+
+def run_suite(settings: RunSettings, progress: bool = True, model: Any = None) -> list[dict[str, Any]]:
     """Run every (task, layout) episode not yet recorded in the run directory; returns all rows."""
     from tqdm import tqdm
 
@@ -128,7 +133,7 @@ def run_suite(settings: RunSettings, progress: bool = True) -> list[dict[str, An
 
     factory = registry.get("embodiment", settings.embodiment)
     make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731
-    model = registry.get("model", settings.model)(**settings.model_options)
+    model = model if model is not None else make_model(settings)
     selector = registry.get("memory", settings.memory)(**settings.memory_options)
     privileged = bool(getattr(model, "privileged", False))
     hook = plugins.hook()

@@ -65,8 +65,11 @@ def auto_slots(shots: int) -> int:
 
 
 def _options(node: Mapping[str, Any] | None) -> tuple[str, dict[str, Any]]:
+    """(plugin name, factory options). ``backend`` names the plugin when ``name`` is an option of it
+    (``model=litellm model.name=anthropic/...``); otherwise ``name`` is the plugin."""
     data = dict(node or {})
-    name = data.pop("name", None)
+    backend = data.pop("backend", None)
+    name = backend or data.pop("name", None)
     return name, data
 
 

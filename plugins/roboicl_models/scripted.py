@@ -76,8 +76,8 @@ class ScriptedModel:
         arguments = json.dumps(
             {"actions": np.round(rows, 6).tolist(), "execution_note": note}, separators=(",", ":")
         )
-        tokens_in = int(getattr(request, "estimated_input_tokens", 0) or 0)
-        share = getattr(request, "cacheable_share", None) or 0.0
+        tokens_in = int(request.estimated_tokens)
+        share = request.cacheable_share
         usage = Usage(
             input_tokens=tokens_in,
             cached_input_tokens=int(tokens_in * share),

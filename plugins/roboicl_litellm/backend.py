@@ -1,0 +1,388 @@
+"""``model=litellm``: any litellm model string as the policy, through one forced ``act`` tool.
+
+The request is rendered by ``roboicl_core.providers`` (this module never builds wire JSON itself):
+
+* ``api_mode=chat`` (default): OpenAI Chat Completions, which litellm translates for every provider.
+  Anthropic-family models get ``cache_control`` on the marked text blocks (litellm passes it through
+  to ``/v1/messages``); OpenAI and Azure get ``prompt_cache_key = "roboicl-" + hash[:32]``.
+* ``api_mode=responses``: OpenAI Responses via ``litellm.responses`` (litellm bridges other
+  providers), with the same cache key and, with ``reasoning_effort``, encrypted reasoning items that
+  later requests replay.
+
+The reply must hold exactly one ``act`` call whose arguments are a JSON object; anything else is a
+``ModelReply`` with ``call=None`` and a reason the model reads in its next request. Transport faults
+are retried by :mod:`.faults`; when no reply can be had, :class:`~.faults.ProviderError` is raised
+and the run stops (finished episodes stay on disk; rerunning resumes).
+
+Usage is normalised by :mod:`.usage` and kept in the reply, never fed to the model; ``latency_s`` is
+the decision's wall time, failed attempts and back-off included. ``raw`` holds the provider response
+as JSON (litellm keeps headers out of it; keys never enter it) plus the faults of failed attempts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from typing import Any, Callable, Mapping
+
+from roboicl_core.contracts import EpisodeInfo
+from roboicl_core.types import ActCall, ModelReply
+
+from .faults import ProviderConfigError, ProviderError, RetryPolicy, call_with_retries
+from .usage import failed_usage, normalise_usage
+
+API_MODES = ("chat", "responses")
+REASONING_EFFORTS = ("minimal", "low", "medium", "high", "xhigh", "max")
+
+#: Providers that serve a model without any key (local servers).
+NO_KEY_PROVIDERS = frozenset({
+    "ollama", "ollama_chat", "hosted_vllm", "vllm", "lm_studio", "llamafile", "openai_like", "xinference",
+})
+#: Providers whose APIs accept ``prompt_cache_key`` (others reject the unknown parameter).
+CACHE_KEY_PROVIDERS = frozenset({"openai", "azure"})
+
+_LITELLM: Any = None
+
+
+def load_litellm() -> Any:
+    """Import litellm once, offline: without the env var it fetches a price map and may SIGABRT at exit."""
+    global _LITELLM
+    if _LITELLM is None:
+        os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+        import litellm
+
+        # The "Give Feedback / Get Help" banner on every exception is noise in a run log.
+        litellm.suppress_debug_info = True
+        _LITELLM = litellm
+    return _LITELLM
+
+
+def _anthropic_family(provider: str, model: str) -> bool:
+    """Models that honour Anthropic ``cache_control`` blocks (direct, Bedrock or Vertex Claude)."""
+    return provider == "anthropic" or (
+        provider in {"bedrock", "bedrock_converse", "vertex_ai", "vertex_ai_beta"} and "claude" in model.lower()
+    )
+
+
+def _dump(obj: Any) -> Any:
+    """A litellm response object as plain JSON-able data."""
+    if hasattr(obj, "model_dump"):
+        try:
+            return obj.model_dump(mode="json", exclude_none=False)
+        except TypeError:
+            return obj.model_dump()
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    return json.loads(json.dumps(obj, default=str))
+
+
+def _snippet(text: Any, limit: int = 160) -> str:
+    s = " ".join(str(text or "").split())
+    return s if len(s) <= limit else s[: limit - 1] + "…"
+
+
+class LiteLLMModel:
+    """A real VLM behind litellm. ``name`` is the litellm model string (``openai/gpt-4.1``, ...)."""
+
+    name = "litellm"
+    privileged = False
+
+    def __init__(
+        self,
+        name: str | None = None,
+        *,
+        model: str | None = None,
+        backend: str | None = None,
+        api_base: str | None = None,
+        api_mode: str = "chat",
+        reasoning_effort: str | None = None,
+        max_output_tokens: int | None = None,
+        temperature: float | None = None,
+        timeout_s: float = 600.0,
+        max_attempts: int = 3,
+        api_key_env: str | None = None,
+        api_key: str | None = None,
+        drop_params: bool = False,
+        extra_params: Mapping[str, Any] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            raise ProviderConfigError(
+                f"unknown model option(s) {', '.join(sorted(unknown))} for model=litellm; known: name, "
+                "api_base, api_mode, reasoning_effort, max_output_tokens, temperature, timeout_s, "
+                "max_attempts, api_key_env, api_key, drop_params, extra_params."
+            )
+        del backend  # the plugin name, when the config names it beside the model string
+        model_name = model or (name if name not in (None, "", "litellm") else None)
+        if not model_name:
+            raise ProviderConfigError(
+                "model=litellm needs a litellm model string; set model.name (e.g. "
+                "model.name=openai/gpt-4.1-mini or model.name=anthropic/claude-sonnet-4-5)."
+            )
+        if api_mode not in API_MODES:
+            raise ProviderConfigError(f"model.api_mode={api_mode!r} is not valid; use chat or responses.")
+        if reasoning_effort is not None and reasoning_effort not in REASONING_EFFORTS:
+            raise ProviderConfigError(
+                f"model.reasoning_effort={reasoning_effort!r} is not valid; use null or one of "
+                f"{', '.join(REASONING_EFFORTS)}."
+            )
+        if max_output_tokens is not None and (not isinstance(max_output_tokens, int) or max_output_tokens < 1):
+            raise ProviderConfigError(
+                f"model.max_output_tokens={max_output_tokens!r} is not valid; use null or an integer >= 1."
+            )
+        if not timeout_s or float(timeout_s) <= 0:
+            raise ProviderConfigError(f"model.timeout_s={timeout_s!r} is not valid; use seconds > 0.")
+        self.model_name = str(model_name)
+        self.api_base = api_base or None
+        self.api_mode = api_mode
+        self.reasoning_effort = reasoning_effort
+        self.max_output_tokens = max_output_tokens
+        self.temperature = temperature
+        self.timeout_s = float(timeout_s)
+        self.policy = RetryPolicy(max_attempts=int(max_attempts))
+        self.drop_params = bool(drop_params)
+        self.extra_params = dict(extra_params or {})
+        self.sleep = sleep
+        self._info: EpisodeInfo | None = None
+        self._calls = 0
+
+        litellm = load_litellm()
+        try:
+            _, provider, _, _ = litellm.get_llm_provider(self.model_name, api_base=self.api_base)
+        except Exception as exc:  # noqa: BLE001 - litellm raises several types for an unknown provider
+            raise ProviderConfigError(
+                f"litellm does not know which provider serves model.name={self.model_name!r} ({_snippet(exc)}); "
+                "prefix it with the provider, e.g. openai/..., anthropic/..., gemini/..., ollama/..., "
+                "hosted_vllm/... (with model.api_base)."
+            ) from None
+        self.provider = str(provider)
+        self.api_key = self._resolve_key(api_key, api_key_env)
+        self.cache_control = _anthropic_family(self.provider, self.model_name)
+        supported = self._supported_params()
+        if supported is not None and "tools" not in supported:
+            hint = f"; use ollama_chat/{self.model_name.split('/', 1)[-1]}" if self.provider == "ollama" else ""
+            raise ProviderConfigError(
+                f"litellm cannot send tools to model.name={self.model_name} (provider {self.provider}), "
+                f"and the policy answers through the act tool{hint}."
+            )
+        # Send only what the provider takes: an unknown parameter is a hard 400 on most APIs.
+        self.cache_key = ("prompt_cache_key" in supported) if supported is not None else (
+            self.provider in CACHE_KEY_PROVIDERS)
+        self.parallel_flag = supported is None or "parallel_tool_calls" in supported
+
+    # ---- configuration ---------------------------------------------------------------------------
+
+    def _resolve_key(self, api_key: str | None, api_key_env: str | None) -> str | None:
+        """The key to send (``None``: let litellm read the provider's usual variable); fails early."""
+        if api_key:
+            return str(api_key)
+        if api_key_env:
+            value = os.environ.get(api_key_env)
+            if not value:
+                raise ProviderConfigError(
+                    f"model.api_key_env={api_key_env} but ${api_key_env} is not set; export it "
+                    f"(export {api_key_env}=...) or point model.api_key_env at the variable holding the key."
+                )
+            return value
+        if self.provider in NO_KEY_PROVIDERS:
+            return None
+        litellm = load_litellm()
+        try:
+            check = litellm.validate_environment(self.model_name)
+        except Exception:  # noqa: BLE001 - unknown to litellm's checker: let the first call decide
+            return None
+        if check.get("keys_in_environment"):
+            return None
+        missing = [k for k in check.get("missing_keys") or []
+                   if not (self.api_base and k.upper().endswith("_API_BASE"))]
+        if not missing:
+            return None
+        raise ProviderConfigError(
+            f"model.name={self.model_name} needs {' or '.join(missing)} in the environment and it is not "
+            f"set; export {missing[-1]}=... (or set model.api_key_env=<variable> / model.api_key for a "
+            "local server)."
+        )
+
+    def _supported_params(self) -> set[str] | None:
+        """Chat Completions parameters litellm maps for this provider (``None``: unknown)."""
+        try:
+            params = load_litellm().get_supported_openai_params(self.model_name,
+                                                                custom_llm_provider=self.provider)
+        except Exception:  # noqa: BLE001 - an unmapped model: send everything, the provider decides
+            return None
+        return set(params) if params else None
+
+    @property
+    def label(self) -> str:
+        return f"litellm:{self.model_name}"
+
+    # ---- the contract ----------------------------------------------------------------------------
+
+    def start_episode(self, info: EpisodeInfo) -> None:
+        self._info = info
+        self._calls = 0
+
+    def payload(self, request: Any) -> dict[str, Any]:
+        """The keyword arguments for litellm (wire payload from ``roboicl_core.providers``)."""
+        from roboicl_core import providers
+
+        extra: dict[str, Any] = {}
+        if self.temperature is not None:
+            extra["temperature"] = float(self.temperature)
+        if self.api_mode == "responses":
+            if self.max_output_tokens is not None:
+                extra["max_output_tokens"] = self.max_output_tokens
+            if self.reasoning_effort is not None:
+                # No reasoning summary: OpenAI refuses summaries to unverified organisations.
+                extra["reasoning"] = {"effort": self.reasoning_effort}
+                if self.provider in CACHE_KEY_PROVIDERS:
+                    # store=false: reasoning can only be replayed if it comes back encrypted.
+                    extra["include"] = ["reasoning.encrypted_content"]
+            body = providers.to_responses(request, self.model_name, cache_key=self.cache_key, **extra)
+        else:
+            if self.max_output_tokens is not None:
+                extra["max_tokens"] = self.max_output_tokens
+            if self.reasoning_effort is not None:
+                extra["reasoning_effort"] = self.reasoning_effort
+            if self.cache_key:
+                extra["prompt_cache_key"] = providers.prompt_cache_key(request)
+            body = providers.to_chat_completions(request, self.model_name, cache_control=self.cache_control,
+                                                 **extra)
+            if not self.parallel_flag:
+                body.pop("parallel_tool_calls", None)
+            if self.cache_control and self.reasoning_effort is not None:
+                # Anthropic refuses a forced tool while extended thinking is on; a reply without
+                # the act call then comes back to the model as a zero-step notice.
+                body["tool_choice"] = "auto"
+        body.update(self.extra_params)
+        return body
+
+    def _transport(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"timeout": self.timeout_s, "max_retries": 0}
+        if self.api_base:
+            out["api_base"] = self.api_base
+        if self.api_key:
+            out["api_key"] = self.api_key
+        if self.drop_params:
+            out["drop_params"] = True
+        return out
+
+    def _send(self, body: Mapping[str, Any]) -> Any:
+        litellm = load_litellm()
+        # Retries are ours (bounded, Retry-After aware); the SDK's own are off (max_retries=0).
+        if self.api_mode == "responses":
+            return litellm.responses(**body, **self._transport())
+        return litellm.completion(**body, **self._transport())
+
+    def propose(self, request: Any) -> ModelReply:
+        body = self.payload(request)
+        t0 = time.perf_counter()
+        try:
+            response, attempts = call_with_retries(lambda: self._send(body), self.policy, self.sleep,
+                                                   describe=f"model {self.model_name}")
+        except ProviderError as exc:
+            exc.usage = failed_usage(exc.attempts, time.perf_counter() - t0)
+            raise
+        latency = time.perf_counter() - t0
+        self._calls += 1
+        dump = _dump(response)
+        hidden = getattr(response, "_hidden_params", None) or {}
+        cost = hidden.get("response_cost") if isinstance(hidden, Mapping) else None
+        if cost is None and isinstance(dump, Mapping):
+            cost = (dump.get("usage") or {}).get("cost") if isinstance(dump.get("usage"), Mapping) else None
+        usage = normalise_usage(dump.get("usage") if isinstance(dump, Mapping) else None, latency_s=latency,
+                                cost_usd=cost, failed_attempts=attempts.failed)
+        if self.api_mode == "responses":
+            call, error = parse_responses_reply(dump)
+        else:
+            call, error = parse_chat_reply(dump)
+        raw = {
+            "api": self.api_mode,
+            "model": self.model_name,
+            "response": dump,
+            "failed_attempts": [
+                {"kind": f.kind, "status": f.status, "message": f.message, "retry_after_s": f.retry_after_s}
+                for f in attempts.faults
+            ],
+            "waited_s": round(attempts.waited_s, 3),
+        }
+        return ModelReply(call=call, usage=usage, error=error, raw=raw)
+
+
+# --------------------------------------------------------------------------------------------------
+# Reply parsing: exactly one act call with a JSON-object argument string, else a model-readable reason
+# --------------------------------------------------------------------------------------------------
+
+ACT = "act"
+ONE_CALL = "Answer with exactly one act tool call per turn."
+
+
+def _check_call(name: Any, arguments: Any, count: int, text: str, cut_off: bool) -> str | None:
+    if count == 0:
+        if cut_off:
+            return ("the reply was cut off at the output-token limit before it held an act tool call; "
+                    f"keep reasoning shorter. {ONE_CALL}")
+        said = f' (it held text only: "{_snippet(text)}")' if text.strip() else ""
+        return f"the reply held no act tool call{said}. {ONE_CALL}"
+    if count > 1:
+        return f"the reply held {count} tool calls, so none was executed. {ONE_CALL}"
+    if name != ACT:
+        return f"the reply called a tool named {_snippet(name, 40)!r}; the only tool is act. {ONE_CALL}"
+    if not isinstance(arguments, str):
+        return "the act call carried no argument string; send one JSON object with actions and execution_note."
+    try:
+        value = json.loads(arguments)
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
+        detail = f"{exc.msg} at column {exc.colno}" if isinstance(exc, json.JSONDecodeError) else "unparsable"
+        more = " (it was cut off at the output-token limit)" if cut_off else ""
+        return (f"the act call's arguments are not valid JSON ({detail}){more}; send one JSON object "
+                '{"actions": [[...], ...], "execution_note": "..."}.')
+    if not isinstance(value, dict):
+        return (f"the act call's arguments are JSON {type(value).__name__}, not an object; send "
+                '{"actions": [[...], ...], "execution_note": "..."}.')
+    return None
+
+
+def parse_chat_reply(dump: Mapping[str, Any]) -> tuple[ActCall | None, str | None]:
+    """The act call of a Chat Completions reply (litellm's OpenAI-shaped form for every provider)."""
+    choices = dump.get("choices") or []
+    if not choices:
+        return None, f"the reply held no choices and no act tool call. {ONE_CALL}"
+    choice = choices[0] or {}
+    message = choice.get("message") or {}
+    calls = [c for c in (message.get("tool_calls") or []) if c]
+    cut_off = choice.get("finish_reason") == "length"
+    fn = (calls[0].get("function") or {}) if len(calls) == 1 else {}
+    error = _check_call(fn.get("name"), fn.get("arguments"), len(calls), str(message.get("content") or ""),
+                        cut_off)
+    if error:
+        return None, error
+    thinking = message.get("thinking_blocks") or (message.get("provider_specific_fields") or {}).get(
+        "thinking_blocks") or ()
+    call_id = calls[0].get("id") or "call_" + hashlib.sha256(fn["arguments"].encode()).hexdigest()[:16]
+    return ActCall(call_id=str(call_id), arguments=fn["arguments"],
+                   reasoning=tuple(dict(t) for t in thinking if isinstance(t, Mapping))), None
+
+
+def parse_responses_reply(dump: Mapping[str, Any]) -> tuple[ActCall | None, str | None]:
+    """The act call of a Responses reply; reasoning items ride along for replay."""
+    output = [o for o in (dump.get("output") or []) if isinstance(o, Mapping)]
+    calls = [o for o in output if o.get("type") == "function_call"]
+    text = " ".join(
+        str(c.get("text") or "")
+        for o in output if o.get("type") == "message"
+        for c in (o.get("content") or []) if isinstance(c, Mapping)
+    )
+    cut_off = dump.get("status") == "incomplete"
+    first = calls[0] if len(calls) == 1 else {}
+    error = _check_call(first.get("name"), first.get("arguments"), len(calls), text, cut_off)
+    if error:
+        return None, error
+    reasoning = tuple(
+        {k: v for k, v in o.items() if v is not None} for o in output if o.get("type") == "reasoning"
+    )
+    call_id = first.get("call_id") or first.get("id") or "call_0"
+    return ActCall(call_id=str(call_id), arguments=first["arguments"], reasoning=reasoning), None

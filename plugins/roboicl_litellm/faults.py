@@ -1,0 +1,278 @@
+"""What went wrong with a provider call, whether to try again, and how long to wait.
+
+Classification is by duck typing on what litellm raises (its exceptions subclass the ``openai``
+ones and carry ``status_code`` and the response headers), so this module imports neither.
+
+Policy (REFERENCE_SPEC §6): rate limits, 408/409, 5xx, timeouts, dropped connections and bodies that
+do not parse are transient and retried, waiting ``Retry-After`` (capped at 60 s) when the provider
+sends one, else ``min(2^(n-1), 8)`` s after the n-th failed attempt. Bad requests, authentication,
+content-policy refusals, an exhausted quota and unknown models are deterministic: sending the same
+request again cannot help, so they fail at once.
+
+Either way a call that does not produce a reply raises :class:`ProviderError`. The episode cannot
+continue without a model, so the error stops the run; finished episodes are already on disk and
+rerunning the same command resumes from the next one.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import json
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, TypeVar
+
+T = TypeVar("T")
+
+MAX_RETRY_AFTER_S = 60.0
+MAX_BACKOFF_S = 8.0
+
+# Substrings that turn a 429 (or any error) into a deterministic failure: money, not load.
+_QUOTA_MARKERS = ("insufficient_quota", "exceeded your current quota", "quota exceeded",
+                  "billing", "credit balance is too low")
+_POLICY_MARKERS = ("content_policy", "content policy", "content_filter", "content management policy",
+                   "responsibleaipolicyviolation", "safety system")
+_CONTEXT_MARKERS = ("context_length_exceeded", "context window", "maximum context length",
+                    "prompt is too long")
+
+
+class ProviderError(RuntimeError):
+    """The provider gave no usable reply: retries ran out or the failure is deterministic.
+
+    ``kind`` is the fault class (``rate_limit``, ``server``, ``timeout``, ``connection``,
+    ``bad_response``, ``bad_request``, ``auth``, ``quota``, ``content_policy``,
+    ``context_window``, ``not_found``); ``attempts`` how many requests were sent; ``usage`` the
+    accounting of those attempts (a ``roboicl_core.types.Usage``) when known.
+    """
+
+    def __init__(self, message: str, *, kind: str, retryable: bool, attempts: int,
+                 status: int | None = None, usage: Any = None) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.retryable = retryable
+        self.attempts = attempts
+        self.status = status
+        self.usage = usage
+
+
+class ProviderConfigError(ValueError):
+    """A backend configuration that cannot work (missing key, bad knob); raised at construction."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One failed attempt, classified."""
+
+    kind: str
+    retryable: bool
+    status: int | None = None
+    retry_after_s: float | None = None
+    message: str = ""
+
+
+_RETRYABLE_KINDS = {"rate_limit", "server", "timeout", "connection", "bad_response"}
+
+# What each deterministic failure asks the user to do.
+FIXES = {
+    "auth": "check the API key (model.api_key_env or the provider's usual variable) and its permissions",
+    "quota": "the account's quota or credit is exhausted; add credit or switch model.name",
+    "content_policy": "the provider refused the content; inspect the last request in the run directory",
+    "context_window": "the request is longer than the model's context; lower shots, memory_slots or image_cap",
+    "not_found": "the model or endpoint does not exist; check model.name and model.api_base",
+    "bad_request": "the provider rejected the request; check model.name, model.api_mode and the options",
+}
+
+
+def _text(exc: BaseException) -> str:
+    parts = [str(exc)]
+    body = getattr(exc, "body", None)
+    if body is not None:
+        try:
+            parts.append(json.dumps(body, default=str))
+        except (TypeError, ValueError):
+            parts.append(str(body))
+    for attr in ("code", "type"):
+        v = getattr(exc, attr, None)
+        if isinstance(v, str):
+            parts.append(v)
+    return " ".join(parts).lower()
+
+
+def _mro_names(exc: BaseException) -> set[str]:
+    return {c.__name__ for c in type(exc).__mro__}
+
+
+def _cause_names(exc: BaseException) -> set[str]:
+    """Class names along the ``__cause__``/``__context__`` chain (litellm wraps transport errors)."""
+    names: set[str] = set()
+    seen: set[int] = set()
+    e = exc.__cause__ or exc.__context__
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        names |= _mro_names(e)
+        e = e.__cause__ or e.__context__
+    return names
+
+
+_CONNECTION_NAMES = {"APIConnectionError", "ConnectionError", "ConnectError", "ReadError", "WriteError",
+                     "RemoteProtocolError", "NetworkError", "ProtocolError", "IncompleteRead"}
+_DECODE_NAMES = {"JSONDecodeError", "APIResponseValidationError"}
+# litellm reports a dropped connection or an unparsable body as a 500 with these words.
+_CONNECTION_MARKERS = ("connection error", "connection reset", "server disconnected", "remote end closed")
+_DECODE_MARKERS = ("unterminated string", "expecting value", "expecting ',' delimiter", "jsondecodeerror")
+
+
+def _headers(exc: BaseException) -> Mapping[str, str] | None:
+    for attr in ("litellm_response_headers", "headers"):
+        h = getattr(exc, attr, None)
+        if h:
+            return h
+    response = getattr(exc, "response", None)
+    h = getattr(response, "headers", None)
+    return h or None
+
+
+def retry_after_seconds(headers: Mapping[str, str] | None, now: float | None = None) -> float | None:
+    """Seconds the provider asked us to wait (``retry-after-ms``, ``Retry-After`` seconds or date)."""
+    if not headers:
+        return None
+    lower = {str(k).lower(): v for k, v in dict(headers).items()}
+    ms = lower.get("retry-after-ms")
+    if ms is not None:
+        try:
+            return max(0.0, float(ms) / 1000.0)
+        except ValueError:
+            pass
+    value = lower.get("retry-after")
+    if value is None:
+        return None
+    value = str(value).strip()
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    if when is None:
+        return None
+    return max(0.0, when.timestamp() - (time.time() if now is None else now))
+
+
+def classify(exc: BaseException) -> Fault | None:
+    """The fault an exception stands for, or ``None`` when it is not a provider failure (a bug)."""
+    names = _mro_names(exc)
+    text = _text(exc)
+    status = getattr(exc, "status_code", None)
+    status = status if isinstance(status, int) else None
+    message = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
+    wait = retry_after_seconds(_headers(exc))
+
+    def fault(kind: str) -> Fault:
+        return Fault(kind, kind in _RETRYABLE_KINDS, status, wait if kind in _RETRYABLE_KINDS else None,
+                     message)
+
+    # Deterministic refusals first: some arrive as 429 (quota) or under a retryable class name.
+    if any(m in text for m in _QUOTA_MARKERS):
+        return fault("quota")
+    if "ContentPolicyViolationError" in names or any(m in text for m in _POLICY_MARKERS):
+        return fault("content_policy")
+    if "ContextWindowExceededError" in names or any(m in text for m in _CONTEXT_MARKERS):
+        return fault("context_window")
+    if names & {"AuthenticationError", "PermissionDeniedError"} or status in (401, 403):
+        return fault("auth")
+    if names & {"Timeout", "APITimeoutError", "TimeoutError", "ReadTimeout", "ConnectTimeout",
+                "WriteTimeout", "PoolTimeout", "TimeoutException"} or status == 408:
+        return fault("timeout")
+    if "RateLimitError" in names or status == 429:
+        return fault("rate_limit")
+    if names & {"NotFoundError"} or status == 404:
+        return fault("not_found")
+    if names & _CONNECTION_NAMES:
+        return fault("connection")
+    if names & _DECODE_NAMES:
+        return fault("bad_response")
+    if status is not None and (status >= 500 or status == 409):
+        causes = _cause_names(exc)
+        if causes & _CONNECTION_NAMES or any(m in text for m in _CONNECTION_MARKERS):
+            return fault("connection")
+        if causes & _DECODE_NAMES or any(m in text for m in _DECODE_MARKERS):
+            return fault("bad_response")
+        return fault("server")
+    if names & {"BadRequestError", "UnprocessableEntityError", "UnsupportedParamsError"} or (
+        status is not None and 400 <= status < 500
+    ):
+        return fault("bad_request")
+    if names & {"InternalServerError", "ServiceUnavailableError", "BadGatewayError", "APIError"}:
+        return fault("server")
+    return None
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Bounded retries: at most ``max_attempts`` requests per decision."""
+
+    max_attempts: int = 3
+    max_retry_after_s: float = MAX_RETRY_AFTER_S
+    max_backoff_s: float = MAX_BACKOFF_S
+
+    def __post_init__(self) -> None:
+        if self.max_attempts < 1:
+            raise ProviderConfigError(f"model.max_attempts={self.max_attempts} is not valid; use 1 or more.")
+
+    def delay(self, failed_attempt: int, fault: Fault) -> float:
+        """Seconds to wait after the ``failed_attempt``-th failure (1-based)."""
+        if fault.retry_after_s is not None:
+            return min(fault.retry_after_s, self.max_retry_after_s)
+        return float(min(2 ** (failed_attempt - 1), self.max_backoff_s))
+
+
+@dataclass
+class Attempts:
+    """What happened on the way to a result: the faults seen and the time spent waiting."""
+
+    faults: list[Fault]
+    waited_s: float = 0.0
+
+    @property
+    def failed(self) -> int:
+        return len(self.faults)
+
+
+def call_with_retries(fn: Callable[[], T], policy: RetryPolicy,
+                      sleep: Callable[[float], None] = time.sleep,
+                      describe: str = "the provider") -> tuple[T, Attempts]:
+    """``fn()`` under ``policy``; raises :class:`ProviderError` when it cannot produce a result.
+
+    Exceptions that are not provider failures (``classify`` gives ``None``) propagate unchanged:
+    they are bugs, and retrying would hide them.
+    """
+    attempts = Attempts([])
+    for n in range(1, policy.max_attempts + 1):
+        try:
+            return fn(), attempts
+        except Exception as exc:  # noqa: BLE001 - classified below, unknown ones re-raised
+            fault = classify(exc)
+            if fault is None:
+                raise
+            attempts.faults.append(fault)
+            if not fault.retryable:
+                raise ProviderError(
+                    f"{describe} refused the request ({fault.kind}"
+                    f"{f', HTTP {fault.status}' if fault.status else ''}): {fault.message}. "
+                    f"Not retried because sending it again cannot help: {FIXES.get(fault.kind, '')}.",
+                    kind=fault.kind, retryable=False, attempts=n, status=fault.status,
+                ) from exc
+            if n == policy.max_attempts:
+                raise ProviderError(
+                    f"{describe} failed {n} time(s) in a row (last: {fault.kind}"
+                    f"{f', HTTP {fault.status}' if fault.status else ''}: {fault.message}). "
+                    f"Finished episodes are saved; rerun the same command to resume, or raise "
+                    f"model.max_attempts / model.timeout_s.",
+                    kind=fault.kind, retryable=True, attempts=n, status=fault.status,
+                ) from exc
+            wait = policy.delay(n, fault)
+            attempts.waited_s += wait
+            sleep(wait)
+    raise AssertionError("unreachable")  # pragma: no cover
