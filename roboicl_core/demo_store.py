@@ -25,6 +25,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+# demo_import reads h5py, pyarrow and imageio only inside its sources, so this import stays light.
+from .demo_import import LeRobotSource, RobomimicSource
 from .demos import Trajectory
 from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState, TaskSpec
 
@@ -108,6 +110,20 @@ class DemoStore:
             return 0
         with h5py.File(path, "r") as f:
             return len(f["data"].keys()) if "data" in f else 0
+
+    def layouts(self, embodiment: str, task: str) -> list[int]:
+        """The layouts of the stored demonstrations, in store order."""
+        import h5py
+
+        path = self.path(embodiment, task)
+        if not path.exists():
+            return []
+        with h5py.File(path, "r") as f:
+            data = f.get("data")
+            if data is None:
+                return []
+            names = sorted(data.keys(), key=lambda n: int(n.split("_")[1]))
+            return [int(data[n].attrs["layout"]) for n in names]
 
     def append(self, traj: Trajectory, spec: EmbodimentSpec, provenance: dict[str, Any] | None = None) -> str:
         """Write one trajectory as the next ``demo_N``; returns its content hash."""
@@ -292,7 +308,10 @@ def ensure_demonstrations(store: DemoStore, embodiment_factory: Callable[[], Any
     bar = tqdm(total=count, initial=have, desc=f"recording {task.name} demonstrations",
                disable=not progress, unit="demo")
     try:
-        index = have
+        # Continue after the last stored layout: layouts whose recording failed leave holes, so the
+        # count alone would record a stored layout again (a duplicate source in the TRAIN bundle).
+        stored = [layout - task.demo_layout_offset for layout in store.layouts(task.embodiment, task.name)]
+        index = max([have, *(i + 1 for i in stored)])
         tried = 0
         while have < count and tried < attempts:
             layout = task.demo_layout(index)
@@ -328,4 +347,8 @@ class HDF5DemoSource:
         yield from self.store.load(self.embodiment, self.task, self.spec, self.count)
 
 
-SOURCES: dict[str, Callable[..., Any]] = {"hdf5": HDF5DemoSource}
+SOURCES: dict[str, Callable[..., Any]] = {
+    "hdf5": HDF5DemoSource,
+    "robomimic": RobomimicSource,
+    "lerobot": LeRobotSource,
+}
