@@ -35,6 +35,9 @@ hydra:
   sweep:
     dir: multirun/${embodiment.name}-${model.name}
     subdir: ${hydra.job.override_dirname}
+  job_logging:
+    root:
+      level: WARNING    # keep simulator and GL libraries' INFO chatter out of the console
   job:
     chdir: false
   callbacks:

@@ -1,0 +1,2 @@
+name: bottles_to_bin
+embodiment: bimanual

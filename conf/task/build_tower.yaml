@@ -1,0 +1,2 @@
+name: build_tower
+embodiment: bimanual

@@ -1,0 +1,2 @@
+name: cover_blocks
+embodiment: bimanual

@@ -1,0 +1,2 @@
+name: handover_to_bin
+embodiment: bimanual

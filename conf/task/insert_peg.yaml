@@ -1,0 +1,2 @@
+name: insert_peg
+embodiment: bimanual

@@ -1,0 +1,2 @@
+name: pick_by_language
+embodiment: bimanual

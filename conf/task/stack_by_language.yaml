@@ -1,0 +1,2 @@
+name: stack_by_language
+embodiment: bimanual

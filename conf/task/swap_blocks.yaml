@@ -1,0 +1,2 @@
+name: swap_blocks
+embodiment: bimanual

@@ -1,0 +1,245 @@
+"""Scripted privileged experts: waypoint scripts replanned from simulator state at every call.
+
+A script is a list of ``Waypoint``s, each giving both arms a goal pose (a function of the
+privileged ``World``) and a gripper target. ``plan(horizon)`` starts from the *observed* link-6
+poses (the executor accumulates increments from there), steps towards the current waypoint's goals
+within the speed limits, moves on once every arm has reached its goal and the waypoint's settle rows
+are spent, and records which waypoint each planned row belongs to. On the next call it looks up how
+many rows were really executed, so interrupted or rejected chunks resume where the robot is.
+A waypoint may carry a ``check`` (say, "the cube is still held"); when it fails, the script jumps
+back to its ``retry`` waypoint (a few times at most).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from roboicl_core.geometry import (
+    accumulate_pose,
+    mat_to_quat,
+    quat_to_mat,
+    rotvec_between,
+)
+
+from .scene import ARMS
+from .suite import ARM_BASE_X, ARM_BASE_Y, Layout
+from .world import FINGERTIP_DEPTH, World
+
+#: A goal: ``fn(world, previous_goal) -> link-6 pose``; ``previous_goal`` is the arm's goal in the
+#: waypoint before (so relative moves such as "10 cm up from where the grasp was" chain exactly).
+PoseFn = Callable[[World, np.ndarray], np.ndarray]
+
+#: Speed limits of the expert (per 40 ms step), well inside the 0.03 m / 0.15 rad action bounds
+#: and slow enough for the joint-continuity guard with the ViperX's soft wrist actuators.
+FAST = 0.012
+SLOW = 0.006
+TURN = 0.05
+MAX_RETRIES = 3
+
+
+@dataclass
+class Waypoint:
+    label: str
+    poses: dict[str, PoseFn]
+    """Goal of each arm; an arm without one keeps its goal of the waypoint before."""
+    grippers: dict[str, float] = field(default_factory=dict)
+    speed: float = FAST
+    turn: float = TURN
+    settle: int = 0
+    """Extra rows to hold once every goal is reached (gripper closing, objects settling)."""
+    track: bool = False
+    """Recompute the goals at every plan call (closed loop on moving objects) instead of once."""
+    check: Callable[[World], bool] | None = None
+    retry: str | None = None
+    aliases: tuple[str, ...] = ()
+    """Other labels ``retry`` may name this waypoint by (the parts of a merged waypoint)."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Orientations and poses
+# --------------------------------------------------------------------------------------------------
+
+
+def base_xy(arm: str) -> np.ndarray:
+    return np.array([-ARM_BASE_X if arm == "left" else ARM_BASE_X, ARM_BASE_Y])
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def natural_yaw(arm: str, xy: Sequence[float]) -> float:
+    """Finger-axis yaw of a top-down gripper whose back faces away from the arm's base."""
+    r = np.asarray(xy[:2], float) - base_xy(arm)
+    return math.atan2(r[0], -r[1])
+
+
+def topdown_quat(yaw: float) -> np.ndarray:
+    """Gripper pointing down (local x = -z), fingers opening along (cos yaw, sin yaw, 0)."""
+    x = np.array([0.0, 0.0, -1.0])
+    y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    return mat_to_quat(np.column_stack([x, y, np.cross(x, y)]))
+
+
+def grasp_yaw(arm: str, xy: Sequence[float], face_yaw: float, period: float) -> float:
+    """The yaw among ``face_yaw + k * period`` closest to the arm's natural yaw at ``xy``."""
+    nat = natural_yaw(arm, xy)
+    k = round((nat - face_yaw) / period)
+    return wrap(face_yaw + k * period)
+
+
+def link6_for_tip(tip: Sequence[float], quat: np.ndarray) -> np.ndarray:
+    """Link-6 pose that puts the fingertips at ``tip`` with orientation ``quat``."""
+    R = quat_to_mat(quat)
+    return np.r_[np.asarray(tip, float) - FINGERTIP_DEPTH * R[:, 0], quat]
+
+
+def carried_pose(w: World, arm: str, obj: str, obj_pos: Sequence[float], quat: np.ndarray | None = None) -> np.ndarray:
+    """Link-6 pose that brings the held ``obj`` to ``obj_pos`` (its grasp offset read from the sim)."""
+    ee = w.ee_pose(arm)
+    R_now = quat_to_mat(ee[3:])
+    offset_local = R_now.T @ (w.pos(obj) - ee[:3])
+    q = ee[3:] if quat is None else quat
+    return np.r_[np.asarray(obj_pos, float) - quat_to_mat(q) @ offset_local, q]
+
+
+def raised(w: World, arm: str, dz: float) -> np.ndarray:
+    ee = w.ee_pose(arm).copy()
+    ee[2] += dz
+    return ee
+
+
+def with_z(pose: np.ndarray, z: float) -> np.ndarray:
+    out = np.array(pose, float)
+    out[2] = z
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The expert
+# --------------------------------------------------------------------------------------------------
+
+
+class ScriptedExpert:
+    """Runs one waypoint script against a ``BimanualEmbodiment`` (privileged)."""
+
+    def __init__(self, embodiment, build: Callable[[World, Layout], list[Waypoint]]):
+        self._emb = embodiment
+        self._build = build
+        self.note = ""
+        self.reset()
+
+    def reset(self) -> None:
+        self._waypoints = self._build(self._emb.world, self._emb.layout)
+        self._labels = {}
+        for i, wp in enumerate(self._waypoints):
+            for label in (wp.label, *wp.aliases):
+                self._labels.setdefault(label, i)
+        self._idx = 0
+        self._settle = 0
+        self._goals: dict[int, dict[str, np.ndarray]] = {}
+        self._trace: list[tuple[int, int]] = []
+        self._plan_step = self._emb.step
+        self._retries = 0
+        self._home = {arm: self._emb.world.ee_pose(arm) for arm in ARMS}
+        self.note = self._waypoints[0].label if self._waypoints else "done"
+
+    @property
+    def done(self) -> bool:
+        return self._idx >= len(self._waypoints)
+
+    def home(self, arm: str) -> np.ndarray:
+        return self._home[arm].copy()
+
+    def _sync(self) -> None:
+        executed = self._emb.step - self._plan_step
+        if self._trace and executed > 0:
+            self._idx, self._settle = self._trace[min(executed, len(self._trace) - 1)]
+        w = self._emb.world
+        while not self.done:
+            wp = self._waypoints[self._idx]
+            if wp.check is None or wp.check(w) or self._retries >= MAX_RETRIES:
+                break
+            self._retries += 1
+            target = self._labels[wp.retry] if wp.retry else self._idx
+            for i in range(target, len(self._waypoints)):
+                self._goals.pop(i, None)
+            self._idx, self._settle = target, 0
+            if wp.retry is None:
+                break
+
+    def _goal(self, i: int, virtual: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if i >= len(self._waypoints):  # finished: keep commanding the last goals (no sag creep)
+            return self._goal(len(self._waypoints) - 1, virtual) if self._waypoints else virtual
+        wp = self._waypoints[i]
+        if wp.track or i not in self._goals:
+            w = self._emb.world
+            goals = {}
+            for arm in ARMS:
+                prev = self._goals.get(i - 1, {}).get(arm)
+                if prev is None:
+                    prev = self._home[arm] if i == 0 else virtual[arm].copy()
+                if arm in wp.poses:
+                    goals[arm] = np.asarray(wp.poses[arm](w, prev), float)
+                elif wp.track and i in self._goals:
+                    goals[arm] = self._goals[i][arm]
+                else:
+                    goals[arm] = prev
+            self._goals[i] = goals
+        return self._goals[i]
+
+    def plan(self, horizon: int) -> np.ndarray:
+        self._sync()
+        w = self._emb.world
+        virtual = {arm: w.ee_pose(arm) for arm in ARMS}
+        grippers = self._emb.gripper_commands
+        rows = np.zeros((horizon, 7 * len(ARMS)))
+        idx, settle = self._idx, self._settle
+        trace = [(idx, settle)]
+        for k in range(horizon):
+            finished = idx >= len(self._waypoints)
+            wp = self._waypoints[min(idx, len(self._waypoints) - 1)] if self._waypoints else None
+            if wp is not None:
+                goals = self._goal(idx, virtual)
+                grippers.update(wp.grippers)
+                reached = True
+                for a, arm in enumerate(ARMS):
+                    delta, at_goal = _step_towards(virtual[arm], goals[arm], wp.speed, wp.turn)
+                    virtual[arm] = accumulate_pose(virtual[arm], delta)
+                    rows[k, 7 * a : 7 * a + 6] = delta
+                    reached &= at_goal
+                if reached and not finished:
+                    if settle >= wp.settle:
+                        idx, settle = idx + 1, 0
+                    else:
+                        settle += 1
+            for a, arm in enumerate(ARMS):
+                rows[k, 7 * a + 6] = grippers[arm]
+            trace.append((idx, settle))
+        self._trace = trace
+        self._plan_step = self._emb.step
+        current = self._waypoints[self._idx].label if not self.done else "done: hold still"
+        self.note = f"scripted expert: {current}"
+        return rows
+
+
+def _step_towards(pose: np.ndarray, goal: np.ndarray, speed: float, turn: float) -> tuple[np.ndarray, bool]:
+    dp = goal[:3] - pose[:3]
+    dist = float(np.linalg.norm(dp))
+    if dist > speed:
+        dp = dp * (speed / dist)
+    dr = rotvec_between(goal[3:], pose[3:])
+    ang = float(np.linalg.norm(dr))
+    if ang > turn:
+        dr = dr * (turn / ang)
+    return np.r_[dp, dr], dist <= speed and ang <= turn
+
+
+def expert_for(embodiment) -> ScriptedExpert:
+    from .scripts import SCRIPTS
+
+    return ScriptedExpert(embodiment, SCRIPTS[embodiment.task.name])

@@ -1,0 +1,301 @@
+"""The robosuite 1.5.2 Franka Panda as a RoboICL embodiment.
+
+Control: robosuite's absolute JOINT_POSITION controller (torque = M·(kp·e − kd·q̇) + bias) at 25 Hz
+(20 physics substeps of 2 ms), fed by our damped-least-squares IK on the grip point. Measured on a
+2 cm + 0.1 rad step, the position error after 1/2/3 steps is 13.6/6.2/2.5 mm at kp=1000 against
+17.0/12.0/7.8 mm at robosuite's usual kp=300, so kp=1000 is the default.
+
+One robosuite environment is alive at a time (the current task's); episodes of that task reuse it
+with soft resets (about 2 ms), a task switch rebuilds it (about 1 s).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from roboicl_core.geometry import quat_normalize
+from roboicl_core.types import (
+    ArmSpec,
+    ArmState,
+    CameraCalibration,
+    CameraSpec,
+    EmbodimentSpec,
+    IKResult,
+    Observation,
+    Progress,
+    RobotState,
+    TaskSpec,
+)
+
+from . import scene as sc
+from .stages import StageTracker
+from .tasks import TASK_SPECS, FrankaTask, franka_task
+
+log = logging.getLogger("roboicl.franka")
+
+ARM = "arm"
+CONTROL_HZ = 25.0
+SETTLE_STEPS = 8
+"""Control steps run after each reset, before step 0, so that dropped objects come to rest."""
+FRAME_CHECK_ATTEMPTS = 3
+
+DESCRIPTION = (
+    "A single 7-joint Franka Emika Panda arm with a two-finger parallel gripper, mounted at the edge "
+    "of a table and facing across it. World frame: +x points away from the robot base across the "
+    "table, +y to the robot's left, +z up; metres. The controlled point is the grip point midway "
+    "between the fingertips; at the start the gripper points straight down and the fingers close "
+    "along world y. Two cameras, in image order: the wrist camera on the hand, looking along the "
+    "gripper at what is between the fingers, and a fixed third-person camera overlooking the robot "
+    "and the workspace. Gripper 1 = open, 0 = closed."
+)
+
+WORKSPACE_LOW = (-0.45, -0.55, 0.80)
+WORKSPACE_HIGH = (0.45, 0.55, 1.45)
+
+
+def franka_spec(width: int = 640, height: int = 480) -> EmbodimentSpec:
+    return EmbodimentSpec(
+        name="franka",
+        description=DESCRIPTION,
+        arms=(ArmSpec(ARM, sc.JOINT_NAMES, controlled_frame=sc.CONTROLLED_BODY, state_prefix=""),),
+        cameras=(
+            CameraSpec(sc.WRIST_CAMERA, width, height, role="wrist"),
+            CameraSpec(sc.THIRD_PERSON_CAMERA, width, height, role="third-person"),
+        ),
+        control_hz=CONTROL_HZ,
+        head_camera=sc.THIRD_PERSON_CAMERA,
+        workspace_low=WORKSPACE_LOW,
+        workspace_high=WORKSPACE_HIGH,
+    )
+
+
+def layout_seed(layout: int, seed: int) -> np.random.SeedSequence:
+    """The entropy that fixes one layout: the same (layout, seed) always gives the same scene."""
+    return np.random.SeedSequence([int(seed) % 2**32, int(layout) % 2**32, 0xF7A4])
+
+
+class FrankaEmbodiment:
+    """robosuite Panda: ``reset`` / ``observe`` / ``solve_ik`` / ``apply`` plus privileged extras."""
+
+    def __init__(
+        self,
+        width: int = 640,
+        height: int = 480,
+        kp: float = 1000.0,
+        damping_ratio: float = 1.0,
+        ik_iterations: int = 3,
+        settle_steps: int = SETTLE_STEPS,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            raise TypeError(
+                f"unknown embodiment.franka option(s) {sorted(unknown)}; known options: width, height, "
+                "kp, damping_ratio, ik_iterations, settle_steps"
+            )
+        if width < 16 or height < 16:
+            raise ValueError("embodiment.width and embodiment.height must be at least 16 pixels")
+        if kp <= 0 or damping_ratio <= 0:
+            raise ValueError("embodiment.kp and embodiment.damping_ratio must be positive")
+        self.width, self.height = int(width), int(height)
+        self.kp, self.damping_ratio = float(kp), float(damping_ratio)
+        self.ik_iterations = int(ik_iterations)
+        self.settle_steps = int(settle_steps)
+        self.spec = franka_spec(self.width, self.height)
+        self.env: Any = None
+        self.task: FrankaTask | None = None
+        self.chain: Any = None
+        self.tracker: StageTracker | None = None
+        self.step = 0
+        self.layout: int | None = None
+        self.seed: int | None = None
+        self._gripper_cmd = 1.0
+        self._frames_checked = False
+        self._qadr: np.ndarray | None = None
+        self._ee_body = -1
+        self.builds = 0
+
+    # ---------------------------------------------------------------------------------------------
+    # Environment lifecycle
+    # ---------------------------------------------------------------------------------------------
+
+    def tasks(self) -> Sequence[TaskSpec]:
+        return TASK_SPECS
+
+    def _build(self, task: FrankaTask) -> None:
+        self._release()
+        self.env = sc.build_env(
+            task.scene, kp=self.kp, damping_ratio=self.damping_ratio, control_hz=CONTROL_HZ,
+            width=self.width, height=self.height,
+        )
+        self.builds += 1
+        self.task = task
+        self._frames_checked = False
+        model = self.env.sim.model
+        self._qadr = np.array([model.get_joint_qpos_addr(j) for j in sc.JOINT_NAMES], dtype=int)
+        self._ee_body = model.body_name2id(sc.CONTROLLED_BODY)
+        from roboicl_core.kinematics import KinematicChain
+
+        # The base pose differs between scenes (PickPlace moves the robot), so one chain per scene.
+        self.chain = KinematicChain.from_mujoco(
+            model._model, sc.ROBOT_ROOT_BODY, sc.CONTROLLED_BODY, joint_names=sc.JOINT_NAMES
+        )
+
+    def _release(self) -> None:
+        if self.env is not None:
+            sc.release(self.env)
+        self.env = None
+        self.task = None
+        self.chain = None
+
+    def close(self) -> None:
+        self._release()
+
+    def __del__(self) -> None:  # a forgotten close() must still free the GL context safely
+        try:
+            self._release()
+        except Exception:
+            pass
+
+    def _require_env(self) -> Any:
+        if self.env is None:
+            raise RuntimeError("call reset(task, layout, seed) before using the franka embodiment")
+        return self.env
+
+    # ---------------------------------------------------------------------------------------------
+    # Episodes
+    # ---------------------------------------------------------------------------------------------
+
+    def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
+        ftask = franka_task(task.name)
+        if self.task is None or self.task.scene != ftask.scene:
+            self._build(ftask)
+        self.task = ftask
+        self.tracker = StageTracker(task)
+        for attempt in range(1, FRAME_CHECK_ATTEMPTS + 1):
+            self._soft_reset(layout, seed)
+            if self._frames_checked:
+                return self.observe(render=True)
+            images = self._render_all()
+            problems = {c: p for c, p in ((c, sc.frame_problem(img)) for c, img in images.items()) if p}
+            if not problems:
+                self._frames_checked = True
+                return self._observation(images)
+            log.warning("robosuite rendered unusable first frames %s (attempt %d of %d); rebuilding",
+                        problems, attempt, FRAME_CHECK_ATTEMPTS)
+            self._build(ftask)
+        raise RuntimeError(
+            f"robosuite rendered unusable camera frames {FRAME_CHECK_ATTEMPTS} times in a row; check the "
+            "OpenGL setup (MUJOCO_GL=egl with libegl1/libgl1-mesa-dri installed, or MUJOCO_GL=osmesa)"
+        )
+
+    def _soft_reset(self, layout: int, seed: int) -> None:
+        env = self.env
+        # robosuite's samplers and robot noise hold references to env.rng: reseed it in place.
+        env.rng.bit_generator.state = np.random.default_rng(layout_seed(layout, seed)).bit_generator.state
+        env.reset()
+        self.layout, self.seed = int(layout), int(seed)
+        self._gripper_cmd = 1.0
+        hold = self.joint_state()[ARM]
+        for _ in range(self.settle_steps):
+            env.step(np.r_[hold, self._gripper_action(1.0)])
+        self.step = 0
+        self.tracker.reset()
+        self.tracker.update(env)
+
+    # ---------------------------------------------------------------------------------------------
+    # Observation
+    # ---------------------------------------------------------------------------------------------
+
+    def joint_state(self) -> dict[str, np.ndarray]:
+        env = self._require_env()
+        return {ARM: np.array(env.sim.data.qpos[self._qadr], dtype=float)}
+
+    def ee_pose(self) -> np.ndarray:
+        """World pose ``[x, y, z, qw, qx, qy, qz]`` of the grip point."""
+        data = self._require_env().sim.data
+        return np.r_[np.array(data.xpos[self._ee_body]), quat_normalize(data.xquat[self._ee_body])]
+
+    def _render_all(self) -> dict[str, np.ndarray]:
+        env = self._require_env()
+        return {c.name: sc.render(env, c.name, c.width, c.height) for c in self.spec.cameras}
+
+    def _observation(self, images: Mapping[str, np.ndarray]) -> Observation:
+        arm = ArmState(joints=self.joint_state()[ARM], gripper=float(self._gripper_cmd),
+                       ee_pose=self.ee_pose())
+        return Observation(step=self.step, state=RobotState({ARM: arm}), images=dict(images))
+
+    def observe(self, render: bool = True) -> Observation:
+        return self._observation(self._render_all() if render else {})
+
+    def calibration(self) -> dict[str, CameraCalibration]:
+        """Pinhole K (square pixels, centred) and camera-to-world (+X right, +Y up, −Z forward) per camera."""
+        env = self._require_env()
+        model, data = env.sim.model, env.sim.data
+        out: dict[str, CameraCalibration] = {}
+        for cam in self.spec.cameras:
+            cid = model.camera_name2id(cam.name)
+            f = 0.5 * cam.height / math.tan(math.radians(float(model.cam_fovy[cid])) / 2.0)
+            K = np.array([[f, 0.0, cam.width / 2.0], [0.0, f, cam.height / 2.0], [0.0, 0.0, 1.0]])
+            T = np.eye(4)
+            # MuJoCo cameras already look down their −Z axis with +Y up: the OpenGL convention.
+            T[:3, :3] = np.array(data.cam_xmat[cid]).reshape(3, 3)
+            T[:3, 3] = np.array(data.cam_xpos[cid])
+            out[cam.name] = CameraCalibration(cam.name, K, T, cam.width, cam.height)
+        return out
+
+    # ---------------------------------------------------------------------------------------------
+    # Control
+    # ---------------------------------------------------------------------------------------------
+
+    def solve_ik(self, targets: Mapping[str, np.ndarray],
+                 seed_q: Mapping[str, np.ndarray]) -> dict[str, IKResult]:
+        self._require_env()
+        if set(targets) != {ARM}:
+            raise KeyError(f"the franka embodiment has one arm named {ARM!r}; got targets for {sorted(targets)}")
+        seed = seed_q.get(ARM)
+        if seed is None:
+            seed = self.joint_state()[ARM]
+        return {ARM: self.chain.solve(targets[ARM], seed, iterations=self.ik_iterations)}
+
+    @staticmethod
+    def _gripper_action(g: float) -> float:
+        # robosuite: -1 opens, +1 closes (the Panda gripper follows the sign); ours: 1 open, 0 closed.
+        return 1.0 - 2.0 * float(np.clip(g, 0.0, 1.0))
+
+    def apply(self, joint_targets: Mapping[str, np.ndarray], grippers: Mapping[str, float]) -> None:
+        env = self._require_env()
+        q = np.asarray(joint_targets[ARM], dtype=float).reshape(-1)
+        if q.shape != (len(sc.JOINT_NAMES),) or not np.all(np.isfinite(q)):
+            raise ValueError(f"joint target for {ARM!r} must be {len(sc.JOINT_NAMES)} finite numbers")
+        g = float(np.clip(grippers.get(ARM, self._gripper_cmd), 0.0, 1.0))
+        env.step(np.r_[q, self._gripper_action(g)])
+        self._gripper_cmd = g
+        self.step += 1
+        self.tracker.update(env)
+
+    # ---------------------------------------------------------------------------------------------
+    # Privileged extras
+    # ---------------------------------------------------------------------------------------------
+
+    def progress(self) -> Progress:
+        if self.tracker is None:
+            raise RuntimeError("call reset(task, layout, seed) before progress()")
+        return self.tracker.update(self._require_env())
+
+    def expert(self) -> Any:
+        from .expert import make_expert
+
+        if self.task is None:
+            raise RuntimeError("call reset(task, layout, seed) before expert()")
+        return make_expert(self.task.spec.name, self)
+
+    def check_success(self) -> bool:
+        """robosuite's own success test for the current scene (privileged)."""
+        return bool(self._require_env()._check_success())
+
+
+__all__ = ["ARM", "CONTROL_HZ", "FrankaEmbodiment", "franka_spec", "layout_seed"]

@@ -1,0 +1,170 @@
+"""The Franka tasks as pure data: public task specs plus how to build each robosuite scene.
+
+Nothing here imports robosuite, so ``python -m roboicl_core plugins`` can list the tasks without
+paying for the simulator. The stage predicates that score these specs live in ``stages.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from roboicl_core.types import Stage, TaskSpec
+
+EMBODIMENT = "franka"
+
+#: Demonstration layouts start here, far from the evaluation layouts 0, 1, 2, ...
+DEMO_LAYOUT_OFFSET = 10_000
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """A third-person camera aimed at ``target`` from ``distance`` metres, at azimuth/elevation in degrees.
+
+    Azimuth is measured in the table plane from world +x (away from the robot) towards +y.
+    """
+
+    target: tuple[float, float, float]
+    distance: float
+    azimuth_deg: float
+    elevation_deg: float
+    fovy_deg: float = 45.0
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """How one task's robosuite scene is built."""
+
+    env_name: str
+    """robosuite environment class (``Lift``, ``Stack``, ``PickPlace``, ...)."""
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    view: CameraView = CameraView((-0.13, 0.0, 0.99), 1.25, -40.0, 31.0)
+
+
+@dataclass(frozen=True)
+class FrankaTask:
+    spec: TaskSpec
+    scene: SceneConfig
+
+
+def _task(name: str, category: str, instruction: str, description: str,
+          stages: tuple[Stage, ...], step_limit: int, scene: SceneConfig, comment: str = "") -> FrankaTask:
+    spec = TaskSpec(
+        name=name,
+        embodiment=EMBODIMENT,
+        category=category,
+        instruction=instruction,
+        description=description,
+        stages=stages,
+        step_limit=step_limit,
+        comment=comment,
+        demo_layout_offset=DEMO_LAYOUT_OFFSET,
+    )
+    return FrankaTask(spec, scene)
+
+
+LIFT = _task(
+    "lift",
+    "Open",
+    "Pick up the red cube and lift it off the table.",
+    "A small red cube (about 4 cm) lies near the middle of the table in front of the robot. Grasp it "
+    "with the gripper and lift it clearly above the table top.",
+    (
+        Stage("grasped", 50, "the gripper holds the red cube between its fingers"),
+        Stage("lifted", 100, "the red cube is more than 4 cm above the table top"),
+    ),
+    200,
+    SceneConfig("Lift", {}, CameraView((-0.13, 0.0, 0.99), 1.25, -40.0, 31.0)),
+)
+
+STACK = _task(
+    "stack",
+    "Long-Horizon",
+    "Stack the red cube on top of the green cube.",
+    "A red cube (about 4 cm) and a larger green cube (about 5 cm) lie on the table. Pick up the red "
+    "cube, place it on top of the green cube and let go so that it rests there on its own.",
+    (
+        Stage("grasped", 25, "the gripper holds the red cube"),
+        Stage("lifted", 50, "the red cube is more than 4 cm above the table top"),
+        Stage("aligned", 75, "the lifted red cube is above the green cube, within 2 cm horizontally"),
+        Stage("stacked", 100, "the red cube rests on the green cube and the gripper has let go"),
+    ),
+    400,
+    SceneConfig("Stack", {}, CameraView((-0.13, 0.0, 0.99), 1.25, -40.0, 31.0)),
+)
+
+PICK_PLACE_CAN = _task(
+    "pick_place_can",
+    "Long-Horizon",
+    "Move the red soda can into its compartment in the other bin.",
+    "A red soda can stands in the open bin on the robot's right. The bin on the robot's left is "
+    "divided into four compartments; the can belongs in the compartment marked with a grey can "
+    "shape (the far-left one from the robot's point of view). Pick the can up, carry it over the bin "
+    "walls, put it down inside that compartment and move the gripper away from it.",
+    (
+        Stage("grasped", 25, "the gripper holds the can"),
+        Stage("lifted", 50, "the can is lifted at least 10 cm above the bottom of its starting bin"),
+        Stage("over_target", 75, "the can is above its target compartment"),
+        Stage("placed", 100, "the can is inside its target compartment and the gripper is away from it"),
+    ),
+    400,
+    SceneConfig(
+        "PickPlace",
+        {"single_object_mode": 2, "object_type": "can"},
+        CameraView((-0.1, 0.03, 1.0), 1.55, -30.0, 35.0),
+    ),
+)
+
+NUT_ASSEMBLY_SQUARE = _task(
+    "nut_assembly_square",
+    "Precision",
+    "Fit the square nut over the square peg.",
+    "A flat square nut with a handle lies on the table; two pegs stand further away from the robot. "
+    "Grasp the nut by its handle, carry it over the square peg (the one on the robot's left), lower "
+    "it so that the peg passes through the nut's hole, and release it so that it rests at the base "
+    "of the peg.",
+    (
+        Stage("grasped", 25, "the gripper holds the square nut"),
+        Stage("lifted", 50, "the nut is lifted more than 4 cm above the table top"),
+        Stage("aligned", 75, "the nut's hole is above the square peg, within 2 cm horizontally"),
+        Stage("placed", 100, "the nut rests around the base of the square peg, released"),
+    ),
+    400,
+    SceneConfig(
+        "NutAssembly",
+        {"single_object_mode": 2, "nut_type": "square"},
+        CameraView((-0.05, 0.05, 0.98), 1.35, -35.0, 32.0),
+    ),
+)
+
+DOOR = _task(
+    "door",
+    "Open",
+    "Open the door.",
+    "A door in a frame stands on the table to the robot's right, with a lever handle on the side "
+    "facing the robot. The door is latched: push the handle down to release the latch, then pull "
+    "the door open towards the robot until it has swung open by at least about 17 degrees.",
+    (
+        Stage("handle_touched", 25, "the gripper touches the door handle"),
+        Stage("unlatched", 50, "the handle is turned far enough to release the latch"),
+        Stage("ajar", 75, "the door has swung open by more than 5 degrees"),
+        Stage("opened", 100, "the door has swung open by more than 17 degrees (0.3 rad)"),
+    ),
+    300,
+    SceneConfig("Door", {"use_latch": True}, CameraView((-0.3, -0.15, 1.05), 1.45, 55.0, 22.0)),
+)
+
+TASKS: dict[str, FrankaTask] = {
+    t.spec.name: t for t in (LIFT, STACK, PICK_PLACE_CAN, NUT_ASSEMBLY_SQUARE, DOOR)
+}
+TASK_SPECS: tuple[TaskSpec, ...] = tuple(t.spec for t in TASKS.values())
+
+
+def franka_task(name: str) -> FrankaTask:
+    """The task called ``name``; an unknown name lists the known ones."""
+    if name not in TASKS:
+        raise KeyError(f"unknown franka task {name!r}; known tasks: {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+__all__ = ["CameraView", "FrankaTask", "SceneConfig", "TASKS", "TASK_SPECS", "franka_task"]
