@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         return run_tool(command, args)
     # Plugins are loaded before Hydra composes, so their config search paths are visible.
     plugins.manager()
+    from hydra_plugins.roboicl_searchpath import register as register_searchpath
+
+    register_searchpath()
     sys.argv = [sys.argv[0], *([f"command={command}"] if command != "run" else []), *args]
     hydra_entry()
     return 0

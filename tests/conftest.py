@@ -15,6 +15,10 @@ os.environ["ROBOICL_DISABLE_PLUGIN_AUTOLOAD"] = "1"
 
 sys.path.insert(0, str(Path(__file__).parent))  # tests/toy_arm.py and friends
 
+from hydra_plugins.roboicl_searchpath import register as _register_searchpath  # noqa: E402
+
+_register_searchpath()  # the compose API in tests sees plugin config directories too
+
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE_PLUGIN = REPO / "examples" / "roboicl-example-plugin"
 

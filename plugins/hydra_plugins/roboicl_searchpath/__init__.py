@@ -6,6 +6,7 @@ package can ship ``embodiment/myrobot.yaml`` without editing the core.
 """
 
 from hydra.core.config_search_path import ConfigSearchPath
+from hydra.core.plugins import Plugins
 from hydra.plugins.search_path_plugin import SearchPathPlugin
 
 
@@ -15,3 +16,13 @@ class RoboICLSearchPathPlugin(SearchPathPlugin):
 
         for path in config_searchpaths():
             search_path.append(provider="roboicl-plugin", path=path)
+
+
+def register() -> None:
+    """Register the plugin explicitly (idempotent).
+
+    Hydra finds it by scanning the ``hydra_plugins`` namespace, which works for regular installs
+    but not through setuptools' editable-install finder; ``python -m roboicl_core`` and code that
+    uses Hydra's compose API call this so both kinds of install behave the same.
+    """
+    Plugins.instance().register(RoboICLSearchPathPlugin)
