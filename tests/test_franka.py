@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import subprocess
 import sys
@@ -120,11 +121,16 @@ def test_calibration_projects_the_cube_onto_red_pixels(franka):
     cube = np.array(franka.env.sim.data.body_xpos[franka.env.cube_body_id])
     calib = franka.calibration()
     assert franka.spec.head_camera in calib
+    def red(img, u, v):
+        patch = img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].reshape(-1, 3).mean(0)
+        return patch[0] > 100 and patch[0] > 2 * patch[1]
+
     for cam in ("third_person", "robot0_eye_in_hand"):
         u, v = _project(calib[cam], cube)
         assert 0 <= u < 640 and 0 <= v < 480, cam
-        patch = obs.images[cam][int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].reshape(-1, 3).mean(0)
-        assert patch[0] > 100 and patch[0] > 2 * patch[1], (cam, patch)  # the cube is red
+        assert red(obs.images[cam], u, v), cam  # the cube is red
+        if abs(v - 240) > 30:  # the image is delivered right way up, not as OpenGL reads it
+            assert not red(obs.images[cam], u, 479 - v), cam
 
 
 def test_state_reports_the_grip_point_and_the_last_gripper_command(franka):
@@ -242,10 +248,28 @@ def test_switching_back_and_forth_keeps_frames_right(franka):
         assert not np.array_equal(first.images[cam], other.images[cam])
 
 
+@pytest.mark.slow
+def test_a_layout_is_the_same_in_another_process_and_robosuite_stays_quiet(franka):
+    code = (
+        "import hashlib, numpy as np\n"
+        "from roboicl_franka.embodiment import FrankaEmbodiment\n"
+        "from roboicl_franka.tasks import TASKS\n"
+        "e = FrankaEmbodiment(); e.reset(TASKS['lift'].spec, 5, 11)\n"
+        "d = e.env.sim.data\n"
+        "print(hashlib.sha256(np.r_[d.qpos, d.qvel].tobytes()).hexdigest()); e.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
+                         check=True)
+    franka.reset(TASKS["lift"].spec, 5, 11)
+    here = hashlib.sha256(_state(franka).tobytes()).hexdigest()
+    assert out.stdout.strip() == here
+    assert "robosuite" not in out.stderr.lower() and "warning" not in out.stderr.lower(), out.stderr
+
+
 def test_unknown_options_are_refused_with_the_known_ones():
     from roboicl_franka.embodiment import FrankaEmbodiment
 
-    with pytest.raises(TypeError, match="known options: width, height, kp"):
+    with pytest.raises(ValueError, match="known options: width, height, kp"):
         FrankaEmbodiment(kpp=3)
 
 

@@ -26,7 +26,7 @@ IMAGE_WIDTH = 640
 IMAGE_HEIGHT = 480
 
 #: Head camera: above the front edge of the table, looking down at the workspace between the arms.
-HEAD_CAMERA = {"pos": (0.0, 0.08, 0.80), "target": (0.0, 0.54, 0.0), "fovy": 60.0}
+HEAD_CAMERA = {"pos": (0.0, 0.20, 0.72), "target": (0.0, 0.57, 0.0), "fovy": 58.0}
 #: Wrist cameras, in the gripper_link frame (x: approach, y: finger opening, z: back of the hand):
 #: above the back of the hand, looking past the fingertips at what the gripper will close on.
 WRIST_CAMERA = {"pos": (0.05, 0.0, 0.068), "target": (0.22, 0.0, -0.005), "fovy": 70.0}

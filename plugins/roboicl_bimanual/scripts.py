@@ -1,9 +1,12 @@
 """Waypoint scripts of the scripted expert, one per task, built from a few skills.
 
 Skills: ``pick`` (top-down grasp and lift), ``place`` (carry a held object to a destination, lower,
-release, back off), ``handover`` (the right arm presents a standing object near the middle, the
-left arm takes its lower half from the side), ``park``. Goals are functions of the privileged
-world, evaluated when a waypoint begins (or at every call for ``track`` waypoints).
+release, back off), ``right_presents`` + ``left_takes`` (a handover of a long object lying along x:
+the right arm holds it up by its +x end, the left arm grasps its -x end, the right lets go),
+``into_bin`` and ``park``. Every grasp is top-down: a ViperX gripper turning from pointing down to
+pointing sideways passes the wrist singularity (wrist_angle = 0), where the IK's joint steps jump
+past the continuity guard. Goals are functions of the privileged world, evaluated when a waypoint
+begins (or at every call for ``track`` waypoints).
 """
 
 from __future__ import annotations
@@ -34,8 +37,11 @@ OPEN, CLOSED = 1.0, 0.0
 #: Rows to wait for the fingers to close on an object (kp 200 finger actuators) and to open.
 CLOSE_ROWS = 8
 OPEN_ROWS = 6
-#: Where the right arm holds an object up for the left arm to take (its centre, x and y).
+#: Where the right arm holds an object up for the left arm to take: its centre (x, y), the height
+#: of its bottom, and how far from its middle each hand grasps it (the grippers are 7 cm wide).
 HANDOVER_XY = (0.0, 0.50)
+HANDOVER_BOTTOM_Z = 0.16
+HANDOVER_GRASP_OFFSET = 0.048
 
 
 def gripper_yaw(quat: np.ndarray) -> float:
@@ -193,10 +199,6 @@ def arm_for(x: float) -> str:
 def _end_offset(w: World, obj: str, sign: float) -> float:
     """Offset along the object's own x axis of the grasp point nearer world ``sign * x``."""
     return sign * HANDOVER_GRASP_OFFSET * (1.0 if w.mat(obj)[0, 0] > 0 else -1.0)
-
-
-HANDOVER_GRASP_OFFSET = 0.048
-HANDOVER_BOTTOM_Z = 0.16
 
 
 def right_presents(w0: World, obj: str) -> list[Waypoint]:

@@ -6,7 +6,8 @@ Control: robosuite's absolute JOINT_POSITION controller (torque = M·(kp·e − 
 17.0/12.0/7.8 mm at robosuite's usual kp=300, so kp=1000 is the default.
 
 One robosuite environment is alive at a time (the current task's); episodes of that task reuse it
-with soft resets (about 2 ms), a task switch rebuilds it (about 1 s).
+with soft resets (robosuite's part takes about 2 ms; settling and the two step-0 renders
+most of the 0.1-0.25 s), a task switch rebuilds it (1.5-2.5 s on 2 shared cores).
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class FrankaEmbodiment:
         **unknown: Any,
     ) -> None:
         if unknown:
-            raise TypeError(
+            raise ValueError(
                 f"unknown embodiment.franka option(s) {sorted(unknown)}; known options: width, height, "
                 "kp, damping_ratio, ik_iterations, settle_steps"
             )

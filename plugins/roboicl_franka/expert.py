@@ -137,6 +137,7 @@ class ScriptedExpert:
     def __init__(self, embodiment: Any, phases: list[Phase],
                  lost: Callable[["ScriptedExpert"], bool] | None = None) -> None:
         self.emb = embodiment
+        self._scene = embodiment.env  # the phase functions hold references into this scene
         self.phases = phases
         self.lost = lost
         """Returns True when the object slipped out of the gripper: start over from phase 0."""
@@ -195,6 +196,9 @@ class ScriptedExpert:
                 break
 
     def plan(self, horizon: int) -> np.ndarray:
+        if self.emb.env is not self._scene:
+            raise RuntimeError("the franka scene was rebuilt since this expert was made; call "
+                               "embodiment.expert() again after reset()")
         self._advance()
         phase = self.phases[self.index]
         goal, gripper = phase.goal(self)
@@ -612,13 +616,6 @@ def door_expert(emb: Any) -> ScriptedExpert:
         return e.index >= 3 and not touching and e.steps_in_phase > 5
 
     return ScriptedExpert(emb, phases, lost)
-
-
-def _interpolate(a: np.ndarray, b: np.ndarray, n: int) -> list[np.ndarray]:
-    """``n`` poses from ``a`` (exclusive) to ``b`` (inclusive): straight line, constant-axis turn."""
-    r = rotvec_between(b[3:], a[3:])
-    return [np.r_[a[:3] + (b[:3] - a[:3]) * t, quat_mul(quat_from_rotvec(r * t), a[3:])]
-            for t in np.linspace(1.0 / n, 1.0, n)]
 
 
 def _path_margin(chain: Any, q: np.ndarray, path: list[np.ndarray]) -> tuple[bool, float]:

@@ -35,6 +35,7 @@ CONTROLLED_BODY = "gripper0_right_eef"
 """The Panda's grip point between the fingertips (it coincides with robosuite's grip site)."""
 JOINT_NAMES = tuple(f"robot0_joint{i}" for i in range(1, 8))
 
+BUILD_SEED = 0
 _ROBOSUITE_LOGGER = "robosuite_logs"
 _FRAME_GRADIENT_LIMIT = 20.0
 """Mean horizontal gradient above this is uninitialised noise (valid frames: about 1-3)."""
@@ -192,6 +193,9 @@ def build_env(scene: SceneConfig, *, kp: float, damping_ratio: float, control_hz
             ignore_done=True,
             hard_reset=False,
             reward_shaping=False,
+            # robosuite draws object sizes (Lift's cube) from env.rng while loading the model: a
+            # fixed build seed makes every build, in every process, the same scene.
+            seed=BUILD_SEED,
             **dict(scene.env_kwargs),
         )
     ctx = env.sim._render_context_offscreen
