@@ -189,6 +189,24 @@ def test_task_suite_has_two_tasks_per_category():
         assert [s.score for s in t.stages] == sorted(s.score for s in t.stages) and t.stages[-1].score == 100
 
 
+@pytest.mark.parametrize("task", [None, *[t.name for t in TASKS]])
+def test_hydra_configs_select_the_embodiment_and_its_tasks(task):
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    from roboicl_core import plugins
+    from roboicl_core.settings import resolve
+
+    overrides = ["run_dir=/tmp/roboicl-test", "embodiment=bimanual"] + ([f"task={task}"] if task else [])
+    with initialize_config_module("roboicl_conf", version_base="1.3"):
+        cfg = OmegaConf.to_container(compose("config", overrides=overrides), resolve=True)
+    settings = resolve(cfg, plugins.registry())
+    assert settings.embodiment == "bimanual"
+    assert [t.name for t in settings.tasks] == [task or "pick_by_language"]
+    factory = plugins.registry().get("embodiment", "bimanual")
+    assert factory is make_bimanual
+
+
 def test_plugin_registers_without_importing_mujoco():
     code = (
         "import sys; import roboicl_bimanual.plugin as p; "

@@ -7,7 +7,9 @@ observation asks for images, with MSAA and shadows off (about 9 ms per 640x480 v
 
 from __future__ import annotations
 
+import atexit
 import math
+import weakref
 from typing import Mapping, Sequence
 
 import mujoco
@@ -71,6 +73,28 @@ SPEC = EmbodimentSpec(
 )
 
 
+#: Live embodiments, closed at interpreter exit: an EGL renderer left to ``__del__`` during
+#: teardown prints "Exception ignored in Renderer.__del__ ... EGLError".
+_LIVE: "weakref.WeakSet[BimanualEmbodiment]" = weakref.WeakSet()
+_EXIT_HOOK = False
+
+
+def _close_live() -> None:
+    for emb in list(_LIVE):
+        emb.close()
+
+
+def _new_renderer(model: mujoco.MjModel) -> mujoco.Renderer:
+    global _EXIT_HOOK
+    renderer = mujoco.Renderer(model, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
+    if not _EXIT_HOOK:
+        # Registered after the first renderer, so after mujoco's EGL module registered its own
+        # shutdown: exit hooks run last-in first-out, so ours closes the renderers first.
+        atexit.register(_close_live)
+        _EXIT_HOOK = True
+    return renderer
+
+
 class UnknownTaskError(LookupError):
     """A task this embodiment does not provide."""
 
@@ -129,6 +153,7 @@ class BimanualEmbodiment:
         self._predicates: list = []
         self._reached: list[int] = []  # stage indices, in the order they were first reached
         self._reached_step: dict[int, int] = {}
+        _LIVE.add(self)
 
     # ---------------------------------------------------------------------------------------------
     # Contract
@@ -245,7 +270,7 @@ class BimanualEmbodiment:
     def render(self, camera: str) -> np.ndarray:
         sc = self._require_scene()
         if sc.renderer is None:
-            sc.renderer = mujoco.Renderer(sc.model, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
+            sc.renderer = _new_renderer(sc.model)
         r = sc.renderer
         r.update_scene(sc.data, camera=camera)
         # Shadows cost two thirds of the render time and add nothing a VLM needs.

@@ -416,11 +416,6 @@ def script_tower(w: World, lay: Layout) -> list[Waypoint]:
             park("right", home["right"])]
 
 
-def _bin_spots(w: World) -> tuple[np.ndarray, np.ndarray]:
-    c = w.pos("bin")[:2]
-    return c + np.array([-0.035, -0.04]), c + np.array([0.035, 0.04])
-
-
 def script_handover(w: World, lay: Layout) -> list[Waypoint]:
     home = {a: home_of(w, a) for a in ("left", "right")}
     o = "red_bar"
