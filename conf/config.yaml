@@ -12,6 +12,7 @@ defaults:
 
 command: run            # run | record  (set by `python -m roboicl_core record ...`)
 
+tasks: null             # several tasks in one suite: tasks=all or tasks=[lift,stack] (overrides task)
 shots: 0                # K demonstrations in the TRAIN context
 blocks_per_demo: auto   # J windows per demonstration; auto: 12 at K=1, 5 at K>=2
 memory_slots: auto      # B LIVE slots; auto: 25 at K=0, 12 at K=1, 5 at K>=2

@@ -80,6 +80,41 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def resource_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (task, shots): the paper's Table 5 columns, each averaged over that group's episodes.
+
+    Tokens are input plus output; the KV-cache hit rate is the token-weighted cached share of
+    input; calls count completed model requests and chunks count executed tool calls.
+    """
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[(r["task"], r["shots"])].append(r)
+    out = []
+    for (task, shots), rs in sorted(groups.items()):
+        tin = sum(r["tokens_in"] for r in rs)
+        out.append({
+            "task": task,
+            "shots": shots,
+            "episodes": len(rs),
+            "score": _mean(r["score"] for r in rs),
+            "tokens_m": _mean((r["tokens_in"] + r["tokens_out"]) / 1e6 for r in rs),
+            "cache_hit_pct": 100.0 * sum(r["tokens_cached"] for r in rs) / tin if tin else None,
+            "calls": _mean(r["model_calls"] for r in rs),
+            "chunks": _mean(r["executed_chunks"] for r in rs),
+            "api_min": _mean(r["api_seconds"] / 60 for r in rs),
+            "wall_min": _mean(r["wall_seconds"] / 60 for r in rs),
+        })
+    return out
+
+
+def hit_rate_by_call(rows: Sequence[dict[str, Any]]) -> dict[str, float | None]:
+    """Pooled first-call hit rate and the rate over calls six onward (paper §4.3), from per-call rates."""
+    first = [r["cache_hit_per_call"][0] for r in rows
+             if r.get("cache_hit_per_call") and r["cache_hit_per_call"][0] is not None]
+    later = [h for r in rows for h in (r.get("cache_hit_per_call") or [])[5:] if h is not None]
+    return {"first_call": _mean(first), "calls_6_onward": _mean(later)}
+
+
 def _f(x: Any, digits: int = 1) -> str:
     if x is None:
         return "-"
@@ -129,6 +164,15 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "RoboICL run")
     out.write(f"| {res['model_calls']} | {res['tokens_in']}{est} | {res['tokens_cached']} | "
               f"{res['tokens_out']} | {_f(res['cache_hit_rate'], 3)} | {_f(res['api_seconds'], 2)} | "
               f"{_f(res['wall_seconds'], 1)} | {_f(res['cost_usd'], 4)} |\n")
+    out.write("\n| task | shot | progress score | tokens (M) | KV-cache hit (%) | calls / chunks | API (min) |"
+              " wall (min) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n")
+    for t in resource_table(rows):
+        out.write(f"| {t['task']} | {t['shots']} | {_f(t['score'], 0)} | {_f(t['tokens_m'], 3)}{est} | "
+                  f"{_f(t['cache_hit_pct'], 2)} | {_f(t['calls'])} / {_f(t['chunks'])} | "
+                  f"{_f(t['api_min'], 2)} | {_f(t['wall_min'], 2)} |\n")
+    by_call = hit_rate_by_call(rows)
+    out.write(f"\nMean cache hit rate at the first call: {_f(by_call['first_call'], 3)}; over calls six onward: "
+              f"{_f(by_call['calls_6_onward'], 3)}.\n")
     out.write(f"\nCache-prefix verification: {res['prefix_checks']} consecutive request pairs checked, "
               f"{res['prefix_breaks']} breaks.\n")
     out.write("\n## Episodes\n\n")

@@ -89,6 +89,10 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     default_task = emb_opts.pop("default_task", None)
 
     task_node = cfg.get("task")
+    tasks_knob = cfg.get("tasks")
+    if tasks_knob is not None:
+        # `tasks=all` or `tasks=[lift,stack]`: several tasks in one suite (the `task` group holds one).
+        task_node = tasks_knob if isinstance(tasks_knob, str) else [str(t) for t in tasks_knob]
     if isinstance(task_node, Mapping):
         task_names = [task_node.get("name")]
         task_emb = task_node.get("embodiment")
@@ -153,7 +157,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         raise ConfigError(f"command={command!r} is not valid; use run or record.")
 
     known = {
-        "embodiment", "task", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
+        "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video",
     }

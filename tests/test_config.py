@@ -87,3 +87,12 @@ def test_cli_refuses_impossible_image_budget(tmp_path):
     out = _cli("shots=1", "blocks_per_demo=20", "memory_slots=12", f"hydra.run.dir={tmp_path}")
     assert out.returncode == 2
     assert "image" in out.stderr and "50" in out.stderr
+
+
+def test_several_tasks_in_one_suite():
+    s = resolve(composed("tasks=[stack,door]"), plugins.registry())
+    assert [t.name for t in s.tasks] == ["stack", "door"]
+    s = resolve(composed("tasks=all"), plugins.registry())
+    assert {t.name for t in s.tasks} == {"lift", "stack", "pick_place_can", "nut_assembly_square", "door"}
+    with pytest.raises(LookupError, match="known tasks"):
+        resolve(composed("tasks=[lift,nope]"), plugins.registry())

@@ -66,3 +66,21 @@ def test_secrets_are_scrubbed(monkeypatch, tmp_path):
     atomic_write_json(tmp_path / "x.json", data)
     assert "sk-test" not in (tmp_path / "x.json").read_text()
     assert read_jsonl(tmp_path / "missing.jsonl") == []
+
+
+def test_resource_table_follows_the_paper_columns():
+    from roboicl_core.report import hit_rate_by_call, resource_table
+
+    rows = [row("lift", "Open", 0, 100, tokens_in=3_000_000, tokens_cached=2_700_000, tokens_out=40_000,
+                model_calls=40, executed_chunks=39, api_seconds=1800, wall_seconds=2400,
+                cache_hit_per_call=[0.2, 0.5, 0.8, 0.9, 0.9, 0.9, 0.95]),
+            row("lift", "Open", 1, 50, tokens_in=1_000_000, tokens_cached=900_000, tokens_out=20_000,
+                model_calls=20, executed_chunks=20, api_seconds=600, wall_seconds=1200,
+                cache_hit_per_call=[0.4, 0.9, 0.9, 0.9, 0.9, 0.9, 0.85])]
+    (t,) = resource_table(rows)
+    assert t["score"] == 75 and t["calls"] == 30 and t["chunks"] == 29.5
+    assert abs(t["tokens_m"] - 2.03) < 1e-9
+    assert abs(t["cache_hit_pct"] - 90.0) < 1e-9  # token-weighted, not the mean of episode rates
+    assert t["api_min"] == 20 and t["wall_min"] == 30
+    rates = hit_rate_by_call(rows)
+    assert abs(rates["first_call"] - 0.3) < 1e-9 and abs(rates["calls_6_onward"] - 0.9) < 1e-9

@@ -77,7 +77,9 @@ class ScriptedModel:
             {"actions": np.round(rows, 6).tolist(), "execution_note": note}, separators=(",", ":")
         )
         tokens_in = int(request.estimated_tokens)
-        share = request.cacheable_share
+        # Estimate of what a caching provider would hit: nothing on the first call of an
+        # episode, then the marked stable prefix the previous request already sent.
+        share = request.cacheable_share if self._calls else 0.0
         usage = Usage(
             input_tokens=tokens_in,
             cached_input_tokens=int(tokens_in * share),
