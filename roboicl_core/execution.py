@@ -24,7 +24,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from .grammar import command_json, ledger_sha256  # one implementation for TRAIN and LIVE
+from .grammar import command_json, ledger_sha256, row_layout  # one implementation for TRAIN and LIVE
 from .geometry import accumulate_pose, orientation_error, wrap_angle
 from .types import (
     ARM_ACTION_WIDTH,
@@ -49,7 +49,6 @@ TRACKING_CONSECUTIVE = 2
 
 ACT_FIELDS = ("actions", "execution_note")
 _ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
-_ROW_BLOCK = "[dx,dy,dz,rx,ry,rz,gripper]"
 _SHOWN_VIOLATIONS = 3
 
 TRACKING_REASON = "Two consecutive large arm target residuals; reobserve and replan."
@@ -87,11 +86,6 @@ def _json_type(value: Any) -> str:
     if isinstance(value, dict):
         return "object"
     return type(value).__name__
-
-
-def row_layout(spec: EmbodimentSpec) -> str:
-    """How one action row is laid out, in words the model reads (``[...] for left then right``)."""
-    return f"{_ROW_BLOCK} for {' then '.join(spec.arm_names)}"
 
 
 def _column_name(spec: EmbodimentSpec, column: int) -> str:

@@ -124,6 +124,14 @@ def _spaced(obj: Any) -> str:
     return json.dumps(obj, ensure_ascii=False, default=_numpy_to_json)
 
 
+def row_layout(spec: EmbodimentSpec) -> str:
+    """How one action row is laid out, in the words both the instructions and validation errors use."""
+    cols = "dx, dy, dz, rx, ry, rz, gripper"
+    if len(spec.arms) == 1:
+        return f"[{cols}]"
+    return "[" + " | ".join(f"{a.name}: {cols}" for a in spec.arms) + "]"
+
+
 def task_text(task: TaskSpec) -> str:
     """The TASK record: instruction, official description, optional comment, scoring rubric."""
     parts = [f"TASK:\n{task.instruction}"]

@@ -44,6 +44,7 @@ from .grammar import (
     exchange_messages,
     gap_message,
     live_gap,
+    row_layout,
     live_observation_message,
     notice_message,
     observation_parts,
@@ -72,13 +73,6 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def _row_layout(spec: EmbodimentSpec) -> str:
-    cols = "dx, dy, dz, rx, ry, rz, gripper"
-    if len(spec.arms) == 1:
-        return f"[{cols}]"
-    return "[" + " | ".join(f"{a.name}: {cols}" for a in spec.arms) + "]"
-
-
 def instructions_text(
     spec: EmbodimentSpec,
     task: TaskSpec,
@@ -87,11 +81,14 @@ def instructions_text(
     step_limit: int,
     train: bool,
     calibration: CameraCalibration | None,
+    plan_rows: int | None = None,
 ) -> str:
     """The system instructions, generated from the embodiment and task (REFERENCE_SPEC §2.6 adapted).
 
     The task's own text (instruction, description, rubric) is the first user message of the fixed
-    prefix, as in the reference; here the task contributes its bound overrides and name.
+    prefix, as in the reference; here the task contributes its bound overrides and name. With
+    ``plan_rows`` above ``horizon`` the model predicts a longer plan of which ``horizon`` rows run
+    per segment (action reuse); ``None`` or ``horizon`` keeps the one-segment text unchanged.
     """
     spec = spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
     arms = spec.arms
@@ -119,7 +116,7 @@ def instructions_text(
         "Gripper values are normalised opening targets: 0 fully closed, 1 fully open; keep 0 while holding "
         f"an object. This is position control, not force control. The reported gripper state ({grip_keys}) "
         "is the previous command, not the measured aperture, so judge whether an object is held from the images.",
-        f"Each action row has {d_a} numbers: {_row_layout(spec)}, at most six decimals. "
+        f"Each action row has {d_a} numbers: {row_layout(spec)}, at most six decimals. "
         f"robot_state keys per arm: {state_keys}.",
         "Action space: per arm, [dx, dy, dz] is a world-frame translation increment in metres and "
         "[rx, ry, rz] a world-frame rotation-vector increment in radians (axis times angle, not Euler "
@@ -129,9 +126,9 @@ def instructions_text(
         f"Bounds per step and per arm: translation norm ≤ {_fmt(spec.max_translation_m)} m and "
         f"rotation-vector norm ≤ {_fmt(spec.max_rotation_rad)} rad (Euclidean norms, not per-axis "
         "limits). A call with any row outside the bounds executes nothing and returns an invalid-action receipt.",
-        f"Predict exactly {horizon} rows per act call; at most {horizon} execute. Commands run at "
-        f"{_fmt(spec.control_hz)} Hz, one row per control step. The episode ends after {step_limit} steps "
-        "or when the environment ends it; keep acting until then.",
+        _rows_rule(horizon, plan_rows)
+        + f"Commands run at {_fmt(spec.control_hz)} Hz, one row per control step. The episode ends after "
+        f"{step_limit} steps or when the environment ends it; keep acting until then.",
         "Receipts report the predicted, dispatched and executed step counts, the executed step interval "
         "and any discarded suffix; a rejected act executes zero steps. After a tracking interruption, "
         "replan from the latest observation. Small tracking residuals do not prove a grasp or task "
@@ -190,13 +187,28 @@ def instructions_text(
     return "\n\n".join(rules)
 
 
-def act_tool(spec: EmbodimentSpec, horizon: int) -> dict[str, Any]:
-    """The one strict tool: exactly H rows of d_a numbers and a note of at most 400 characters."""
+def _rows_rule(horizon: int, plan_rows: int | None) -> str:
+    if plan_rows is None or plan_rows == horizon:
+        return f"Predict exactly {horizon} rows per act call; at most {horizon} execute. "
+    return (
+        f"Predict exactly {plan_rows} rows per act call: a plan executed in segments of {horizon} rows. "
+        f"After each segment a gate may run the next {horizon} rows of the same plan without a new call "
+        "(the receipt then reports reused_steps and gate_votes); otherwise the unexecuted rows are "
+        "discarded and you plan again from the latest observation. "
+    )
+
+
+def act_tool(spec: EmbodimentSpec, horizon: int, plan_rows: int | None = None) -> dict[str, Any]:
+    """The one strict tool: exactly P rows of d_a numbers and a note of at most 400 characters.
+
+    P is ``plan_rows`` when given (a longer plan executed in ``horizon``-row segments), else H.
+    """
     d_a = spec.action_dim
+    rows = horizon if plan_rows is None else int(plan_rows)
     return {
         "name": ACT,
         "description": (
-            f"Submit the predicted action tensor [{horizon},{d_a}]. Receive the actually executed "
+            f"Submit the predicted action tensor [{rows},{d_a}]. Receive the actually executed "
             "range and the current RGB views."
         ),
         "strict": True,
@@ -206,8 +218,8 @@ def act_tool(spec: EmbodimentSpec, horizon: int) -> dict[str, Any]:
             "properties": {
                 "actions": {
                     "type": "array",
-                    "minItems": horizon,
-                    "maxItems": horizon,
+                    "minItems": rows,
+                    "maxItems": rows,
                     "items": {
                         "type": "array",
                         "minItems": d_a,
@@ -478,14 +490,22 @@ class RequestBuilder:
         max_steps: int,
         image_cap: int = 50,
         image_cache: ImageCache | None = None,
+        plan_rows: int | None = None,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon H={horizon} is not valid; it must be >= 1.")
+        if plan_rows is not None and plan_rows < horizon:
+            raise ValueError(
+                f"plan_rows={plan_rows} is below the executed segment length H={horizon}; set "
+                f"plan_rows >= {horizon} or plan_rows=null."
+            )
         if max_steps < 1:
             raise ValueError(f"step limit T={max_steps} is not valid; it must be >= 1.")
         self.spec = spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
         self.task = task
         self.horizon = int(horizon)
+        self.plan_rows = self.horizon if plan_rows is None else int(plan_rows)
+        """Rows the act tool asks for (P >= H); H of them execute per segment."""
         self.train = train
         self.runtime_calibration = runtime_calibration
         self.selector = selector
@@ -506,8 +526,9 @@ class RequestBuilder:
         self.instructions = instructions_text(
             self.spec, task, self.horizon, step_limit=self.max_steps,
             train=train is not None and train.shots > 0, calibration=runtime_calibration,
+            plan_rows=plan_rows,
         )
-        self.tool = act_tool(self.spec, self.horizon)
+        self.tool = act_tool(self.spec, self.horizon, plan_rows)
         self.prefix: tuple[Message, ...] = self._build_prefix()
         self.prefix_images = sum(
             1 for m in self.prefix if isinstance(m, UserMessage) for p in m.parts if isinstance(p, ImagePart)

@@ -176,14 +176,14 @@ def test_row_width_names_the_layout():
     rows = zero_rows()
     rows[3] = [0.0] * 6
     assert invalid(act(rows)) == (
-        "actions row 3 has 6 numbers; each row needs exactly 7 ([dx,dy,dz,rx,ry,rz,gripper] for arm)"
+        "actions row 3 has 6 numbers; each row needs exactly 7 ([dx, dy, dz, rx, ry, rz, gripper])"
     )
     dual = DualToy().spec
     rows = zero_rows(width=14)
     rows[3] = [0.0] * 6
     assert invalid(act(rows), spec=dual) == (
         "actions row 3 has 6 numbers; each row needs exactly 14 "
-        "([dx,dy,dz,rx,ry,rz,gripper] for left then right)"
+        "([left: dx, dy, dz, rx, ry, rz, gripper | right: dx, dy, dz, rx, ry, rz, gripper])"
     )
     rows = zero_rows()
     rows[1] = 0.5
