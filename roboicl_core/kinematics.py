@@ -299,11 +299,16 @@ class KinematicChain:
         damping: float = 1e-2,
         tol_pos: float = 1e-4,
         tol_rot: float = 1e-3,
+        posture: Sequence[float] | None = None,
+        posture_gain: float = 0.05,
     ) -> IKResult:
         """Damped least squares towards a world pose, from ``q_seed``, within the joint limits.
 
         Each iteration solves ``(J Jᵀ + λ² I) y = e`` with ``J`` the tip Jacobian in
         LOCAL_WORLD_ALIGNED axes and ``e = [p* - p, log3(R* Rᵀ)]``, then clips to the limits.
+        With ``posture`` (a rest configuration), a redundant arm also moves a ``posture_gain``
+        fraction towards it inside the Jacobian's null space, so long motions do not drift into
+        awkward configurations; the tip error is unaffected to first order.
         """
         seed = np.asarray(q_seed, dtype=float).reshape(-1)
         if seed.shape != (self.nq,):
@@ -324,6 +329,9 @@ class KinematicChain:
         hi = (self.upper - self._q_offset)[self._order]
         lam2 = float(damping) ** 2
         qp = self._to_pin(seed)
+        rest = None
+        if posture is not None and self.nq > 6:
+            rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
         done = 0
         model, data, fid = self.model, self.data, self.frame_id
         while True:
@@ -340,7 +348,10 @@ class KinematicChain:
             if last or (pos_err < tol_pos and rot_err < tol_rot):
                 break
             J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            step = J.T @ np.linalg.solve(J @ J.T + lam2 * self._eye6, e)
+            pinv = J.T @ np.linalg.inv(J @ J.T + lam2 * self._eye6)
+            step = pinv @ e
+            if rest is not None:
+                step = step + (np.eye(len(qp)) - pinv @ J) @ (posture_gain * (rest - qp))
             qp = np.clip(qp + step, lo, hi)
             done += 1
         ok = bool(

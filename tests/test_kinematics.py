@@ -228,3 +228,23 @@ def test_wrong_vector_lengths_raise(toy):
         chain.fk([0, 0, 0])
     with pytest.raises(ValueError, match="6 numbers"):
         chain.solve(chain.fk(HOME_Q), [0, 0])
+
+
+def test_posture_term_keeps_a_redundant_arm_near_rest_without_losing_the_tip():
+    import robosuite
+
+    urdf = (pathlib.Path(robosuite.__file__).parent / "models/assets/bullet_data/panda_description/urdf/"
+            "panda_arm_hand.urdf")
+    chain = KinematicChain.from_urdf(str(urdf), "panda_hand")
+    rest = np.array([0.0, 0.2, 0.0, -2.6, 0.0, 2.9, 0.78])
+    q_plain = q_post = rest.copy()
+    pose = chain.fk(rest)
+    for _ in range(150):  # a long circular motion of the tip
+        pose = pose.copy()
+        pose[:3] += 0.004 * np.array([np.cos(_ / 10), np.sin(_ / 10), 0.0])
+        a = chain.solve(pose, q_plain, iterations=3)
+        b = chain.solve(pose, q_post, iterations=3, posture=rest)
+        assert a.success and b.success
+        q_plain, q_post = a.q, b.q
+    assert np.linalg.norm(q_post - rest) < np.linalg.norm(q_plain - rest)
+    assert np.linalg.norm(chain.fk(q_post)[:3] - pose[:3]) < 1e-3

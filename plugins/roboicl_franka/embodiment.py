@@ -144,6 +144,8 @@ class FrankaEmbodiment:
         self.chain = KinematicChain.from_mujoco(
             model._model, sc.ROBOT_ROOT_BODY, sc.CONTROLLED_BODY, joint_names=sc.JOINT_NAMES
         )
+        # The 7-joint arm is redundant: IK leans towards robosuite's home posture in the null space.
+        self._posture = np.asarray(self.env.robots[0].init_qpos, dtype=float)
 
     def _release(self) -> None:
         if self.env is not None:
@@ -260,7 +262,8 @@ class FrankaEmbodiment:
         seed = seed_q.get(ARM)
         if seed is None:
             seed = self.joint_state()[ARM]
-        return {ARM: self.chain.solve(targets[ARM], seed, iterations=self.ik_iterations)}
+        return {ARM: self.chain.solve(targets[ARM], seed, iterations=self.ik_iterations,
+                                      posture=self._posture)}
 
     @staticmethod
     def _gripper_action(g: float) -> float:
