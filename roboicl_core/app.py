@@ -27,24 +27,32 @@ def check_before_start(settings: RunSettings) -> None:
     from .horizon import resolve_horizon
     from .requests import check_image_budget
 
+    selector = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
     for task in settings.tasks:
         step_limit = settings.step_limit_for(task)
-        resolve_horizon(settings.horizon, step_limit)
-        selector = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
+        horizon = resolve_horizon(settings.horizon, step_limit)
+        max_shown = selector.max_shown(settings.memory_slots)
+        unbounded = max_shown is None
+        if unbounded:  # one shown interaction per nominal chunk
+            max_shown = -(-step_limit // horizon)
         check_image_budget(
             shots=settings.shots,
             blocks_per_demo=settings.blocks_per_demo,
             slots=settings.memory_slots,
             image_cap=settings.image_cap,
             terminal_observations=settings.shots if task.terminal_fallback else 0,
-            max_shown=selector.max_shown(settings.memory_slots),
+            max_shown=max_shown,
+            selector=settings.memory,
+            unbounded=unbounded,
         )
 
 
 def run_command(cfg: DictConfig) -> float | None:
+    from .artifacts import atomic_write_text, config_secrets, register_secrets, scrub
     from .evaluate import make_model
 
     data = OmegaConf.to_container(cfg, resolve=True)
+    register_secrets(config_secrets(data))  # a literal model.api_key never reaches a file or log
     try:
         settings = resolve(data, plugins.registry())
         check_before_start(settings)
@@ -53,9 +61,7 @@ def run_command(cfg: DictConfig) -> float | None:
         raise UserError(str(exc)) from None
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    from .artifacts import atomic_write_text
-
-    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(scrub(data))))
     if settings.command == "record":
         return _record(settings)
     return _run(settings, model)

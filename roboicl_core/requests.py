@@ -420,7 +420,7 @@ def _check_total(
         return
     extra = f", {terminal} terminal" if terminal else ""
     live_how = (
-        f"selector {selector!r} is unbounded: about T/H+1 = {live}"
+        f"selector {selector!r} is unbounded: up to {live} (two per chunk of the episode)"
         if unbounded
         else f"{live} for B={slots} with selector {selector!r}"
     )
@@ -443,6 +443,7 @@ def check_image_budget(
     terminal_observations: int = 0,
     max_shown: int | None = None,
     selector: str = "",
+    unbounded: bool = False,
 ) -> int:
     """Config-time check of ``2·K·J + terminal + 2·B <= cap`` (before any bundle or simulator exists).
 
@@ -455,7 +456,7 @@ def check_image_budget(
     _check_total(
         train=train, terminal=terminal_observations if shots else 0, live=live, cap=image_cap,
         shots=shots, blocks=blocks_per_demo, slots=slots, selector=selector or "configured",
-        unbounded=False,
+        unbounded=unbounded,
     )
     return train + live
 

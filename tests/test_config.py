@@ -96,3 +96,10 @@ def test_several_tasks_in_one_suite():
     assert {t.name for t in s.tasks} == {"lift", "stack", "pick_place_can", "nut_assembly_square", "door"}
     with pytest.raises(LookupError, match="known tasks"):
         resolve(composed("tasks=[lift,nope]"), plugins.registry())
+
+
+def test_cli_refuses_unbounded_memory_that_cannot_fit(tmp_path):
+    out = _cli("memory=full", "shots=1", f"hydra.run.dir={tmp_path}")
+    assert out.returncode == 2
+    assert "unbounded" in out.stderr and "memory=anchored" in out.stderr
+    assert "Traceback" not in out.stderr
