@@ -17,6 +17,9 @@ shots: 0                # K demonstrations in the TRAIN context
 blocks_per_demo: auto   # J windows per demonstration; auto: 12 at K=1, 5 at K>=2
 memory_slots: auto      # B LIVE slots; auto: 25 at K=0, 12 at K=1, 5 at K>=2
 horizon: auto           # H action rows per call; auto: from the task's step limit (paper table)
+plan_rows: null         # rows predicted per call (P >= H); null: P = H. H rows run per segment and
+                        # a gate (gate=jev) may run the next segment of the same plan without a call
+max_reused_segments: null  # most gate-approved segments per plan; null: as many as plan_rows holds
 layouts: 2              # evaluation layouts 0..layouts-1 (or an explicit list)
 seed: 0
 image_cap: 50           # images per request; a configuration that cannot fit is refused
@@ -41,6 +44,11 @@ hydra:
       level: WARNING    # keep simulator and GL libraries' INFO chatter out of the console
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [model.api_key]   # a key on the command line must not name the run directory
   callbacks:
     gather_results:
       _target_: roboicl_core.hydra_callbacks.GatherResults
+    redact_secrets:
+      _target_: roboicl_core.hydra_callbacks.RedactSecrets

@@ -1,7 +1,8 @@
-"""Command line: ``python -m roboicl_core [run|record|report|plugins] key=value ...``.
+"""Command line: ``python -m roboicl_core [run|record|report|view|plugins] key=value ...``.
 
 ``run`` (the default) evaluates a model on tasks x layouts; ``record`` records scripted-expert
-demonstrations; ``report RUN_DIR`` rebuilds a run's summary; ``plugins`` lists what is loaded.
+demonstrations; ``report RUN_DIR`` rebuilds a run's summary; ``view RUN_DIR [--serve]`` writes (and
+serves) an HTML episode viewer; ``plugins`` lists what is loaded.
 Everything else is Hydra: overrides, ``-m`` multiruns, ``--cfg job``, ``--info searchpath``.
 """
 
@@ -18,7 +19,7 @@ from omegaconf import DictConfig  # noqa: E402
 
 from . import plugins  # noqa: E402
 
-SUBCOMMANDS = ("run", "record", "report", "plugins")
+SUBCOMMANDS = ("run", "record", "report", "plugins", "view")
 
 
 def print_plugins() -> int:
@@ -50,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
         from .app import run_tool
 
         return run_tool(command, args)
+    if command == "view":
+        from . import viewer
+
+        return viewer.main(args[0] if args else None, args[1:])
     # Plugins are loaded before Hydra composes, so their config search paths are visible.
     plugins.manager()
     from hydra_plugins.roboicl_searchpath import register as register_searchpath

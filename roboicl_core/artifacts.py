@@ -57,10 +57,35 @@ def append_jsonl(path: str | os.PathLike, record: Any) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     line = json.dumps(scrub(record), default=_json_default, separators=(",", ":")) + "\n"
-    with open(path, "a", encoding="utf-8") as fh:
-        fh.write(line)
+    with open(path, "a+b") as fh:
+        _end_torn_line(fh)
+        fh.write(line.encode("utf-8"))
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def _end_torn_line(fh: Any) -> None:
+    """Make an append-mode file end at a line boundary before the next record is written.
+
+    A crash mid-append leaves a final line without its newline. Appending there would glue the new
+    record onto the fragment and both would be unreadable, so a fragment that does not parse is cut
+    off, and one that parses (only the newline was lost) gets its newline: read_jsonl already counted it.
+    """
+    size = fh.seek(0, os.SEEK_END)
+    if size == 0:
+        return
+    fh.seek(-1, os.SEEK_END)
+    if fh.read(1) == b"\n":
+        return
+    fh.seek(0)
+    data = fh.read()
+    start = data.rfind(b"\n") + 1
+    try:
+        json.loads(data[start:])
+    except (ValueError, RecursionError):
+        fh.truncate(start)
+        return
+    fh.write(b"\n")
 
 
 def read_jsonl(path: str | os.PathLike) -> list[Any]:
@@ -94,16 +119,54 @@ def _json_default(obj: Any) -> Any:
     return repr(obj)
 
 
+#: Credentials this process was handed other than through the environment (a literal
+#: ``model.api_key`` on the command line); redacted like environment keys from then on.
+_REGISTERED_SECRETS: set[str] = set()
+
+
 def secret_values() -> list[str]:
-    """Values of environment variables that look like credentials (never written anywhere)."""
-    return [
+    """Values of environment variables that look like credentials, and registered secrets."""
+    env = [
         v
         for k, v in os.environ.items()
         if k.upper().endswith(SECRET_ENV_SUFFIXES) and isinstance(v, str) and len(v) >= 8
     ]
+    return [*env, *sorted(_REGISTERED_SECRETS - set(env))]
 
 
 _SECRET_KEYS = {"authorization", "api_key", "x-api-key", "api-key", "x-goog-api-key"}
+
+
+def config_secrets(data: Any) -> list[str]:
+    """String values under credential-looking keys (``api_key``, ...) anywhere in nested config data."""
+    found: list[str] = []
+
+    def walk(x: Any) -> None:
+        if isinstance(x, dict):
+            for k, v in x.items():
+                if isinstance(k, str) and k.lower() in _SECRET_KEYS and isinstance(v, str) and v:
+                    found.append(v)
+                else:
+                    walk(v)
+        elif isinstance(x, (list, tuple)):
+            for v in x:
+                walk(v)
+
+    walk(data)
+    return found
+
+
+def register_secrets(values: Iterable[Any]) -> None:
+    """Redact these values from everything written from now on (short ones would mangle text)."""
+    _REGISTERED_SECRETS.update(v for v in values if isinstance(v, str) and len(v) >= 8)
+
+
+def redact_text(text: str, secrets: Iterable[str] | None = None, replacement: str = REDACTED) -> str:
+    """``text`` with every known secret value replaced (for files written as text, not JSON)."""
+    for s in secret_values() if secrets is None else secrets:
+        if s:
+            text = text.replace(s, replacement)
+    return text
 
 
 def scrub(data: Any, secrets: Iterable[str] | None = None) -> Any:
@@ -113,7 +176,8 @@ def scrub(data: Any, secrets: Iterable[str] | None = None) -> Any:
     def walk(x: Any) -> Any:
         if isinstance(x, dict):
             return {
-                k: (REDACTED if isinstance(k, str) and k.lower() in _SECRET_KEYS else walk(v))
+                k: (REDACTED if isinstance(k, str) and k.lower() in _SECRET_KEYS and v not in (None, "")
+                    else walk(v))
                 for k, v in x.items()
             }
         if isinstance(x, (list, tuple)):

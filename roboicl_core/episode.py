@@ -3,6 +3,11 @@
 The loop is the only place that knows the order of things. It renders camera images only at
 decision points, records privileged progress per step without ever putting it in a request, and
 turns every kind of bad model output into a zero-step receipt the model sees in its next request.
+
+Action reuse: with ``plan_rows`` P above the horizon H the model predicts P rows and H of them run per
+segment. After a full, event-free segment an optional gate judges from proprioception, tracking and
+the plan note (never RGB) whether the next H rows of the same plan may run without a model call.
+Approved segments extend the same interaction: one act call, one merged receipt, one memory record.
 """
 
 from __future__ import annotations
@@ -12,13 +17,18 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol, Sequence
 
-from .contracts import Embodiment, EpisodeInfo, MemorySelector, ModelBackend
-from .execution import ExecutionResult, Executor, parse_act
+from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
+from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
+from .gates import NoGate
+from .grammar import command_json, ledger_sha256
 from .horizon import resolve_horizon
 from .requests import Request, RequestBuilder
 from .types import (
     ActCall,
+    ActionChunk,
+    ExecutionReceipt,
     Exchange,
+    GateJudgment,
     Interaction,
     InvalidActionReceipt,
     ModelReply,
@@ -64,6 +74,10 @@ class EpisodeSettings:
     image_cap: int = 50
     max_corrections: int = 2
     tracking_guard: bool = True
+    plan_rows: int | None = None
+    """Rows predicted per act call (``None``: H); H run per segment, a gate may approve more."""
+    max_reused_segments: int | None = None
+    """Most gate-approved segments per plan (``None``: as many as the plan holds)."""
 
 
 @dataclass
@@ -91,6 +105,68 @@ class EpisodeResult:
     images_per_request: list[int] = field(default_factory=list)
     prefix_breaks: int = 0
     prefix_checks: int = 0
+    plan_rows: int = 0
+    """Rows predicted per act call (P); equals ``horizon`` without action reuse."""
+    reused_steps: int = 0
+    """Executed steps that came from gate-approved segments (no model call of their own)."""
+    gate_calls: int = 0
+    gate_approvals: int = 0
+    gate_seconds: float = 0.0
+    """Wall time spent inside ``gate.judge`` (the gate-call overhead)."""
+    gate_usage: Usage = field(default_factory=Usage)
+    """Tokens and latency of a model-backed gate (from ``GateJudgment.usage``)."""
+
+
+#: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).
+VOTE_REASON_CHARS = 200
+
+
+def _vote(step: int, judgment: GateJudgment) -> dict[str, Any]:
+    return {
+        "step": step,
+        "approve": bool(judgment.approve),
+        "probability": round(float(judgment.probability), 4),
+        "reason": str(judgment.reason)[:VOTE_REASON_CHARS],
+    }
+
+
+def _merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequence[int],
+                    predicted: int, reused: int, votes: list[dict[str, Any]]) -> ExecutionResult:
+    """One receipt for a plan executed in several segments, as if it were one chunk.
+
+    Row indices in controller events are shifted to the plan's rows, so the model reads them
+    against the act call it sent.
+    """
+    if len(segments) == 1 and not votes:
+        return segments[0]
+    first, last = segments[0], segments[-1]
+    steps = [s for seg in segments for s in seg.steps]
+    events: list[dict[str, Any]] = []
+    for seg, offset in zip(segments, offsets):
+        for event in seg.receipt.controller_events or []:
+            event = dict(event)
+            if offset and isinstance(event.get("action_index"), int):
+                event["action_index"] += offset
+            events.append(event)
+    ledger = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
+    start = first.receipt.start_step
+    receipt = ExecutionReceipt(
+        start_step=start,
+        end_step=start + len(steps),
+        predicted_steps=predicted,
+        dispatched_steps=sum(seg.receipt.dispatched_steps for seg in segments),
+        executed_steps=len(steps),
+        ledger_sha256=ledger_sha256(ledger),
+        last_submitted_command=ledger[-1]["command"] if ledger else {},
+        latest_tracking=steps[-1].tracking if steps else {},
+        controller_events=events,
+        sampled_steps=[start + len(steps)],
+        terminal=False,
+        reused_steps=reused,
+        gate_votes=votes,
+    )
+    return ExecutionResult(receipt=receipt, observation=last.observation, steps=steps,
+                           interrupted=last.interrupted, rejected=last.rejected, terminal=last.terminal)
 
 
 NO_CALL_RECOVERY = (
@@ -141,13 +217,26 @@ def run_episode(
     before_act: Callable[[Any, dict], str | None] | None = None,
     episode_id: str = "",
     prefix_check: Callable[[Request, Request], bool] | None = None,
+    gate: Gate | None = None,
 ) -> EpisodeResult:
-    """Run one episode of ``task`` on ``layout`` and return its result; never raises on model output."""
+    """Run one episode of ``task`` on ``layout`` and return its result; never raises on model output.
+
+    ``gate`` (with ``settings.plan_rows`` above H) may approve running the next segment of the
+    current plan without a model call; ``None`` or ``gate=none`` replans after every segment.
+    """
     rec = recorder or NullRecorder()
     t0 = time.perf_counter()
     spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
     step_limit = settings.step_limit or task.step_limit
     horizon = resolve_horizon(settings.horizon, step_limit)
+    plan_rows = horizon if settings.plan_rows is None else int(settings.plan_rows)
+    if plan_rows < horizon:
+        raise ValueError(
+            f"plan_rows={plan_rows} is below the executed segment length H={horizon}; set "
+            f"plan_rows >= {horizon} or plan_rows=null."
+        )
+    # gate=none is never consulted, so pure replanning records no votes and no gate time.
+    consult = gate is not None and not isinstance(gate, NoGate) and plan_rows > horizon
 
     calibration = None
     obs = embodiment.reset(task, layout, seed)
@@ -164,10 +253,12 @@ def run_episode(
         max_steps=step_limit,
         image_cap=settings.image_cap,
         image_cache=image_cache,
+        plan_rows=None if plan_rows == horizon else plan_rows,
     )
     builder.check_budget()
+    # A backend's horizon is the rows it must predict per call: the plan, not the segment.
     model.start_episode(
-        EpisodeInfo(task, spec, horizon, layout, seed, episode_id, embodiment=embodiment)
+        EpisodeInfo(task, spec, plan_rows, layout, seed, episode_id, embodiment=embodiment)
     )
     executor = Executor(
         embodiment, spec, horizon, tracking_guard=settings.tracking_guard, before_act=before_act
@@ -194,6 +285,75 @@ def run_episode(
     images: list[int] = []
     prev_request: Request | None = None
     prefix_checks = prefix_breaks = 0
+    reused_total = gate_calls = gate_approvals = 0
+    gate_seconds = 0.0
+    gate_usage = Usage()
+
+    def reusable(seg: ExecutionResult) -> bool:
+        """A segment after which the gate may be asked: full, event-free, episode not over."""
+        r = seg.receipt
+        return (
+            r.executed_steps == horizon
+            and r.dispatched_steps == horizon
+            and not r.controller_events
+            and not (seg.interrupted or seg.rejected or seg.terminal)
+            and seg.observation.step < step_limit
+        )
+
+    def run_plan(chunk: ActionChunk, first: ExecutionResult, index: int) -> ExecutionResult:
+        """Ask the gate after each reusable segment; run approved segments from the same plan."""
+        nonlocal reused_total, gate_calls, gate_approvals, gate_seconds, gate_usage
+        segments, offsets = [first], [0]
+        votes: list[dict[str, Any]] = []
+        offset = first.receipt.executed_steps
+        reused = 0
+        cap = settings.max_reused_segments
+        while (consult and offset < plan_rows and reusable(segments[-1])
+               and (cap is None or len(segments) - 1 < cap)):
+            seg = segments[-1]
+            context = GateContext(
+                state=seg.observation.state,
+                latest_tracking=seg.receipt.latest_tracking,
+                controller_events=list(seg.receipt.controller_events or []),
+                execution_note=chunk.note,
+                remaining_rows=chunk.rows[offset:].copy(),
+                segment_length=horizon,
+                executed_rows=chunk.rows[:offset].copy(),
+                step=seg.observation.step,
+                step_limit=step_limit,
+                extra={
+                    "arm_names": spec.arm_names,
+                    "plan_rows": plan_rows,
+                    "segment_index": len(segments),
+                    "reused_steps": reused,
+                    "plan_start_step": first.receipt.start_step,
+                    "max_translation_m": spec.max_translation_m,
+                    "max_rotation_rad": spec.max_rotation_rad,
+                    "segment_tracking": [s.tracking for s in seg.steps],
+                },
+            )
+            g0 = time.perf_counter()
+            judgment = gate.judge(context)
+            gate_seconds += time.perf_counter() - g0
+            gate_calls += 1
+            if judgment.usage is not None:
+                gate_usage += judgment.usage
+            vote = _vote(seg.observation.step, judgment)
+            votes.append(vote)
+            rec.receipt(index, {"type": "gate_vote", **vote}, "gate_vote")
+            if not judgment.approve:
+                break
+            gate_approvals += 1
+            nxt = executor.execute(
+                ActionChunk(rows=chunk.rows[offset:], note=chunk.note, call_id=chunk.call_id),
+                seg.observation, max_steps=step_limit - seg.observation.step, should_stop=should_stop,
+            )
+            segments.append(nxt)
+            offsets.append(offset)
+            offset += nxt.receipt.executed_steps
+            reused += nxt.receipt.executed_steps
+        reused_total += reused
+        return _merge_segments(spec, segments, offsets, plan_rows, reused, votes)
 
     def commit(result: ExecutionResult, exchanges: Sequence[Exchange], note: str,
                predicted: int, hold: bool = False, notices: tuple[str, ...] = ()) -> None:
@@ -234,6 +394,13 @@ def run_episode(
         calls += 1
 
         executed = False
+        if reply.call is not None and isinstance(reply.call.arguments, str) \
+                and not is_utf8_text(reply.call.arguments):
+            # Echoing these arguments back (as every rejected call is) would make the next request
+            # impossible to encode, so the call is refused as a whole, like a reply without one.
+            reply = replace(reply, call=None, error=(
+                "the act call's arguments hold a lone UTF-16 surrogate, which is not text; send plain "
+                "UTF-8 JSON"))
         if reply.call is None:
             notice = _no_call_notice(obs.step, reply.error or "the reply held no act tool call")
             tail.append(notice)
@@ -241,7 +408,7 @@ def run_episode(
             rejected += 1
         else:
             call: ActCall = reply.call
-            parsed = parse_act(call.arguments, spec, horizon, obs.step)
+            parsed = parse_act(call.arguments, spec, plan_rows, obs.step)
             if isinstance(parsed, InvalidActionReceipt):
                 exchange = Exchange(call, parsed.to_json())
                 tail.append(exchange)
@@ -253,6 +420,8 @@ def run_episode(
                 result = executor.execute(
                     chunk, obs, max_steps=step_limit - obs.step, should_stop=should_stop
                 )
+                if result.receipt.executed_steps > 0:
+                    result = run_plan(chunk, result, index)
                 exchange = Exchange(call, result.receipt.to_json())
                 rec.receipt(index, exchange.receipt, "execution")
                 if result.receipt.executed_steps > 0:
@@ -306,4 +475,10 @@ def run_episode(
         images_per_request=images,
         prefix_breaks=prefix_breaks,
         prefix_checks=prefix_checks,
+        plan_rows=plan_rows,
+        reused_steps=reused_total,
+        gate_calls=gate_calls,
+        gate_approvals=gate_approvals,
+        gate_seconds=gate_seconds,
+        gate_usage=gate_usage,
     )

@@ -35,6 +35,11 @@ def fingerprint(settings: RunSettings) -> str:
         "horizon": settings.horizon, "image_cap": settings.image_cap,
         "max_corrections": settings.max_corrections, "step_limit": settings.step_limit,
     }
+    # Only when set, so runs from before action reuse keep their fingerprints (and resume).
+    if settings.plan_rows is not None:
+        keys["plan_rows"] = settings.plan_rows
+    if settings.max_reused_segments is not None:
+        keys["max_reused_segments"] = settings.max_reused_segments
     return hashlib.sha256(json.dumps(keys, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -86,6 +91,14 @@ def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
         "max_images_per_request": max(result.images_per_request, default=0),
         "prefix_checks": result.prefix_checks,
         "prefix_breaks": result.prefix_breaks,
+        "plan_rows": result.plan_rows,
+        "reused_steps": result.reused_steps,
+        "gate_calls": result.gate_calls,
+        "gate_approvals": result.gate_approvals,
+        "gate_seconds": round(result.gate_seconds, 4),
+        "gate_tokens_in": result.gate_usage.input_tokens,
+        "gate_tokens_out": result.gate_usage.output_tokens,
+        "gate_api_seconds": round(result.gate_usage.latency_s, 4),
     }
 
 
@@ -116,7 +129,13 @@ def make_model(settings: RunSettings) -> Any:
     return plugins.registry().get("model", settings.model)(**settings.model_options)
 
 
-def run_suite(settings: RunSettings, progress: bool = True, model: Any = None) -> list[dict[str, Any]]:
+def make_gate(settings: RunSettings) -> Any:
+    """The action-reuse gate (``gate=none``: pure replanning); built once, before any episode."""
+    return plugins.registry().get("gate", settings.gate)(**settings.gate_options)
+
+
+def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
+              gate: Any = None) -> list[dict[str, Any]]:
     """Run every (task, layout) episode not yet recorded in the run directory; returns all rows."""
     from tqdm import tqdm
 
@@ -135,6 +154,7 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None) -
     make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731
     model = model if model is not None else make_model(settings)
     selector = registry.get("memory", settings.memory)(**settings.memory_options)
+    gate = gate if gate is not None else make_gate(settings)
     privileged = bool(getattr(model, "privileged", False))
     hook = plugins.hook()
 
@@ -179,9 +199,11 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None) -
                     embodiment, task, layout, settings.seed, model, selector,
                     EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
                                     step_limit=settings.step_limit, image_cap=settings.image_cap,
-                                    max_corrections=settings.max_corrections),
+                                    max_corrections=settings.max_corrections,
+                                    plan_rows=settings.plan_rows,
+                                    max_reused_segments=settings.max_reused_segments),
                     train=trains[task.name], image_cache=cache, recorder=recorder,
-                    before_act=before_act, episode_id=key, prefix_check=prefix_is_stable,
+                    before_act=before_act, episode_id=key, prefix_check=prefix_is_stable, gate=gate,
                 )
             finally:
                 recorder.close()

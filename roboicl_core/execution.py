@@ -88,6 +88,15 @@ def _json_type(value: Any) -> str:
     return type(value).__name__
 
 
+def is_utf8_text(text: str) -> bool:
+    """False for strings holding lone surrogates (JSON ``"\\ud800"``): they cannot be encoded to send."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 def _column_name(spec: EmbodimentSpec, column: int) -> str:
     arm = spec.arms[column // ARM_ACTION_WIDTH].name
     return f"{arm} {_ARM_COLUMNS[column % ARM_ACTION_WIDTH]}"
@@ -121,6 +130,8 @@ def parse_act(
             f"act arguments are {len(arguments)} characters, over the {MAX_ARGUMENT_CHARS} limit; "
             f"send only actions ({shape}) and a short execution_note"
         )
+    if not is_utf8_text(arguments):
+        return fail("act arguments hold a lone UTF-16 surrogate, which is not text; send plain UTF-8 JSON")
     try:
         payload = json.loads(arguments, object_pairs_hook=_no_duplicates)
     except _DuplicateKey as exc:
@@ -154,6 +165,10 @@ def parse_act(
         return fail(f"execution_note must be a string, got a JSON {_json_type(note)}")
     if len(note) > MAX_NOTE_CHARS:
         return fail(f"execution_note has {len(note)} characters; the limit is {MAX_NOTE_CHARS}")
+    if not is_utf8_text(note):
+        # A lone \ud800-\udfff escape decodes to a string no request can carry to a provider.
+        return fail("execution_note holds a lone surrogate escape (\\ud800-\\udfff without its pair); "
+                    "write the note as plain text")
 
     actions = payload["actions"]
     if not isinstance(actions, list):
@@ -631,6 +646,7 @@ __all__ = [
     "Executor",
     "StepRecord",
     "command_json",
+    "is_utf8_text",
     "ledger_sha256",
     "parse_act",
     "row_layout",

@@ -69,3 +69,30 @@ class GatherResults(Callback):
         rows = write_comparison(config.hydra.sweep.dir)
         if rows:
             print(comparison_markdown(rows))
+
+
+class RedactSecrets(Callback):
+    """Redacts credentials from the files Hydra saves beside a job (``.hydra/*.yaml``).
+
+    Hydra writes the composed config and the command-line overrides before the job starts, so a
+    literal ``model.api_key=...`` would sit there in plain text; the job's own files are scrubbed
+    by ``artifacts`` once the key is registered here.
+    """
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from omegaconf import OmegaConf
+
+        from .artifacts import config_secrets, redact_text, register_secrets
+
+        data = OmegaConf.to_container(config, resolve=False)
+        data.pop("hydra", None)
+        register_secrets(config_secrets(data))
+        subdir = config.hydra.output_subdir
+        if subdir is None:
+            return
+        saved = Path(config.hydra.runtime.output_dir) / str(subdir)
+        for path in saved.glob("*.yaml"):
+            text = path.read_text(encoding="utf-8")
+            clean = redact_text(text, replacement="REDACTED")  # a plain YAML scalar in any position
+            if clean != text:
+                atomic_write_text(path, clean)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .horizon import resolve_horizon
 from .plugins import Registry, UnknownPluginError
 from .types import TaskSpec
 
@@ -47,6 +48,10 @@ class RunSettings:
     run_dir: str
     video: bool
     extra: dict[str, Any] = field(default_factory=dict)
+    plan_rows: int | None = None
+    """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
+    max_reused_segments: int | None = None
+    """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
@@ -140,6 +145,23 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
                 f"use horizon<={MAX_HORIZON} or horizon=auto."
             )
 
+    plan_rows = cfg.get("plan_rows")
+    if plan_rows is not None:
+        if isinstance(plan_rows, bool) or not isinstance(plan_rows, int) or plan_rows < 1:
+            raise ConfigError(f"plan_rows={plan_rows!r} is not valid; use null or an integer >= 1.")
+        if plan_rows > MAX_HORIZON:
+            raise ConfigError(
+                f"plan_rows={plan_rows} is above the act tool's limit of {MAX_HORIZON} rows per call; "
+                f"use plan_rows<={MAX_HORIZON}."
+            )
+
+    max_reused = cfg.get("max_reused_segments")
+    if max_reused is not None and (isinstance(max_reused, bool) or not isinstance(max_reused, int)
+                                   or max_reused < 1):
+        raise ConfigError(
+            f"max_reused_segments={max_reused!r} is not valid; use null or an integer >= 1."
+        )
+
     layouts_cfg = cfg.get("layouts", 1)
     if isinstance(layouts_cfg, int) and not isinstance(layouts_cfg, bool):
         if layouts_cfg < 1:
@@ -152,6 +174,16 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     if step_limit is not None and (not isinstance(step_limit, int) or step_limit < 1):
         raise ConfigError(f"step_limit={step_limit!r} is not valid; use null or an integer >= 1.")
 
+    if plan_rows is not None:
+        # H may be auto, so the plan is checked against every selected task's executed segment.
+        for task in tasks:
+            h = resolve_horizon(horizon if horizon is not None else "auto", step_limit or task.step_limit)
+            if plan_rows < h:
+                raise ConfigError(
+                    f"plan_rows={plan_rows} is shorter than the executed segment horizon={h} of task "
+                    f"{task.name!r}; set plan_rows>={h} (or plan_rows=null for no reuse)."
+                )
+
     command = cfg.get("command", "run")
     if command not in ("run", "record"):
         raise ConfigError(f"command={command!r} is not valid; use run or record.")
@@ -159,7 +191,8 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     known = {
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
-        "step_limit", "demo_store", "run_dir", "video",
+        "step_limit", "demo_store", "run_dir", "video", "plan_rows",
+        "max_reused_segments",
     }
     return RunSettings(
         command=command,
@@ -186,6 +219,8 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         run_dir=str(cfg.get("run_dir", ".")),
         video=bool(cfg.get("video", True)),
         extra={k: v for k, v in cfg.items() if k not in known},
+        plan_rows=plan_rows,
+        max_reused_segments=max_reused,
     )
 
 

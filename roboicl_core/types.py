@@ -562,3 +562,5 @@ class GateJudgment:
     approve: bool
     probability: float
     reason: str
+    usage: Usage | None = None
+    """What producing the judgment cost (a model-backed gate's tokens and latency); never shown to the policy."""

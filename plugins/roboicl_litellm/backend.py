@@ -178,6 +178,9 @@ class LiteLLMModel:
     def _resolve_key(self, api_key: str | None, api_key_env: str | None) -> str | None:
         """The key to send (``None``: let litellm read the provider's usual variable); fails early."""
         if api_key:
+            from roboicl_core.artifacts import register_secrets
+
+            register_secrets([str(api_key)])  # redacted from files and error messages like env keys
             return str(api_key)
         if api_key_env:
             value = os.environ.get(api_key_env)

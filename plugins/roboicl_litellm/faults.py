@@ -22,6 +22,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, TypeVar
 
+from roboicl_core.artifacts import redact_text
+
 T = TypeVar("T")
 
 MAX_RETRY_AFTER_S = 60.0
@@ -167,6 +169,8 @@ def classify(exc: BaseException) -> Fault | None:
     status = getattr(exc, "status_code", None)
     status = status if isinstance(status, int) else None
     message = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
+    # Some providers and proxies echo the key they refused; the message goes to the console and files.
+    message = redact_text(message)
     wait = retry_after_seconds(_headers(exc))
 
     def fault(kind: str) -> Fault:
