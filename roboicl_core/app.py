@@ -49,7 +49,7 @@ def check_before_start(settings: RunSettings) -> None:
 
 def run_command(cfg: DictConfig) -> float | None:
     from .artifacts import atomic_write_text, config_secrets, register_secrets, scrub
-    from .evaluate import make_model
+    from .evaluate import make_gate, make_model
 
     data = OmegaConf.to_container(cfg, resolve=True)
     register_secrets(config_secrets(data))  # a literal model.api_key never reaches a file or log
@@ -57,6 +57,7 @@ def run_command(cfg: DictConfig) -> float | None:
         settings = resolve(data, plugins.registry())
         check_before_start(settings)
         model = make_model(settings) if settings.command == "run" else None
+        gate = make_gate(settings) if settings.command == "run" else None
     except (ConfigError, LookupError, ValueError) as exc:
         raise UserError(str(exc)) from None
     run_dir = Path(settings.run_dir)
@@ -64,14 +65,14 @@ def run_command(cfg: DictConfig) -> float | None:
     atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(scrub(data))))
     if settings.command == "record":
         return _record(settings)
-    return _run(settings, model)
+    return _run(settings, model, gate)
 
 
-def _run(settings: RunSettings, model: Any) -> float | None:
+def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
     from .evaluate import run_suite
     from .report import console_summary, write_reports
 
-    rows = run_suite(settings, model=model)
+    rows = run_suite(settings, model=model, gate=gate)
     summary = write_reports(settings.run_dir)
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")
