@@ -284,6 +284,7 @@ def run_episode(
     shares: list[float | None] = []
     images: list[int] = []
     prev_request: Request | None = None
+    built_on: Observation | None = None  # the current view of the latest request
     prefix_checks = prefix_breaks = 0
     reused_total = gate_calls = gate_approvals = 0
     gate_seconds = 0.0
@@ -375,10 +376,17 @@ def run_episode(
             )
         )
         rec.decision_frame(new_obs)
+        # The request builder memoises every observation it encoded (per object), so the frames of
+        # a view a request was built on are never read again; dropping them keeps memory flat over
+        # long episodes (benchmarks/bench_memory.py). A view executed through without a request
+        # (a gate-approved segment) keeps its frames: a later request may still encode them.
+        if obs is built_on and isinstance(obs.images, dict):
+            obs.images.clear()
         obs = new_obs
 
     while obs.step < step_limit and not progress.success:
         request = builder.build(interactions, obs, tail)
+        built_on = obs
         if prefix_check is not None and prev_request is not None:
             prefix_checks += 1
             prefix_breaks += 0 if prefix_check(prev_request, request) else 1

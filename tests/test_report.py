@@ -84,3 +84,14 @@ def test_resource_table_follows_the_paper_columns():
     assert t["api_min"] == 20 and t["wall_min"] == 30
     rates = hit_rate_by_call(rows)
     assert abs(rates["first_call"] - 0.3) < 1e-9 and abs(rates["calls_6_onward"] - 0.9) < 1e-9
+
+
+def test_atomic_writes_follow_the_umask(tmp_path):
+    import os
+    import stat
+
+    from roboicl_core.artifacts import _UMASK, atomic_write_text
+
+    atomic_write_text(tmp_path / "a.txt", "x")
+    mode = stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode)
+    assert mode == 0o666 & ~_UMASK

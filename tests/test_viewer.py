@@ -169,6 +169,16 @@ def test_unchanged_pages_are_not_rebuilt(run_dir):
     assert page.stat().st_mtime_ns != later
 
 
+def test_an_episode_still_running_is_listed_and_viewable(run_dir, tmp_path):
+    live = tmp_path / "run"
+    shutil.copytree(run_dir, live, ignore=shutil.ignore_patterns(viewer.PAGE, "results.*", "progress.jsonl"))
+    index = viewer.write_report(live)
+    assert "unfinished (no result row)" in index.read_text()
+    page = (live / "episodes" / KEY / viewer.PAGE).read_text()
+    assert "no row in results.jsonl yet" in page and viewer.FINISHED_MARK not in page
+    assert page.count('<section class="call"') == 6
+
+
 def test_cli_view_writes_the_report_and_refuses_a_non_run_dir(run_dir, tmp_path, capsys):
     from roboicl_core.__main__ import main
 
