@@ -1,13 +1,16 @@
 """Bounded memory: one long episode (thousands of steps, B=25 anchored slots) with the scripted model.
 
-The toy MuJoCo arm (tests/toy_arm.py) chases a target that jumps to a new place each time it is
-reached, so the episode never ends early; the real ``model=scripted`` expert answers through the
-same act tool, validation, execution and request building as any model. Camera frames are scaled
-up to ``--image WxH`` (default 640x480, one camera) so that a frame weighs what a real one does.
+The toy MuJoCo arm (tests/toy_arm.py) chases a target that moves on around a small circle each
+time it is reached, so the episode never ends early; the real ``model=scripted`` expert answers
+through the same act tool, validation, execution and request building as any model. Camera frames
+are scaled up to ``--image WxH`` (default 640x480, one camera) so that a frame weighs what a real
+one does (0.9 MB raw).
 
-Prints, per window of the episode: resident memory (RSS) at the end of the window, the peak RSS
-so far, the largest request (images) and the request build cost. Both RSS and images per request
-should stay flat as the episode grows; the last lines compare the second half with the first.
+Prints, per window of the episode: resident memory (RSS) at the end of the window, the peak RSS so
+far and the largest request (images). RSS should stay flat as the episode grows (before the
+episode loop released encoded frames it grew by one raw frame per committed chunk); images per
+request grow only while the B-1 fixed anchors are reached and never pass 2B. The last lines
+compare the second half of the episode with the first.
 
     python benchmarks/bench_memory.py [--steps 3000] [--slots 25] [--image 640x480] [--memory anchored]
 """
