@@ -72,7 +72,14 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
     from .evaluate import run_suite
     from .report import console_summary, write_reports
 
-    rows = run_suite(settings, model=model, gate=gate)
+    from .contracts import ModelUnavailableError
+
+    try:
+        rows = run_suite(settings, model=model, gate=gate)
+    except ModelUnavailableError as exc:
+        from .artifacts import redact_text
+
+        raise UserError(f"the run stopped: {redact_text(str(exc))} (run directory: {settings.run_dir})") from None
     summary = write_reports(settings.run_dir)
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")

@@ -89,6 +89,14 @@ class EpisodeInfo:
     """The embodiment object; only privileged backends (``scripted``) may use it."""
 
 
+class ModelUnavailableError(RuntimeError):
+    """A backend could not produce any reply (retries exhausted, deterministic provider failure).
+
+    The run stops; finished episodes are on disk and rerunning the same command resumes. Backends
+    raise a subclass so the command line can report it in one line.
+    """
+
+
 @runtime_checkable
 class ModelBackend(Protocol):
     """Answers a provider-neutral request with one ``act`` call (or a model-readable failure)."""

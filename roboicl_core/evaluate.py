@@ -145,6 +145,8 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
     registry = plugins.registry()
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in run_dir.rglob(".*.tmp"):  # left by an atomic write that a kill interrupted
+        stale.unlink(missing_ok=True)
     atomic_write_json(run_dir / "provenance.json", provenance())
     fp = fingerprint(settings)
     results_path = run_dir / RESULTS_JSONL

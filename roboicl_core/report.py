@@ -245,7 +245,7 @@ def write_plots(run_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
 def write_reports(run_dir: str | Path, plots: bool = True) -> dict[str, Any]:
     """Rebuild results.json, results.csv, summary.md (and plots) from results.jsonl."""
     run_dir = Path(run_dir)
-    rows = read_jsonl(run_dir / "results.jsonl")
+    rows = current_rows(read_jsonl(run_dir / "results.jsonl"))
     summary = summarise(rows)
     atomic_write_json(run_dir / "results.json", {"summary": summary, "episodes": rows})
     write_csv(run_dir / "results.csv", rows)
@@ -255,8 +255,17 @@ def write_reports(run_dir: str | Path, plots: bool = True) -> dict[str, Any]:
     return summary
 
 
+def current_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of the latest settings fingerprint: a run directory reused with other settings keeps
+    its older rows on disk (for the record) but they do not enter the tables."""
+    if not rows or "fingerprint" not in rows[-1]:
+        return list(rows)
+    latest = rows[-1]["fingerprint"]
+    return [r for r in rows if r.get("fingerprint") == latest]
+
+
 def load_results(run_dir: str | Path) -> list[dict[str, Any]]:
-    return read_jsonl(Path(run_dir) / "results.jsonl")
+    return current_rows(read_jsonl(Path(run_dir) / "results.jsonl"))
 
 
 def console_summary(rows: Sequence[dict[str, Any]]) -> str:

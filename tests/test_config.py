@@ -103,3 +103,12 @@ def test_cli_refuses_unbounded_memory_that_cannot_fit(tmp_path):
     assert out.returncode == 2
     assert "unbounded" in out.stderr and "memory=anchored" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_cli_reports_an_unreachable_provider_in_one_line(tmp_path):
+    out = _cli("model=litellm", "model.name=openai/x", "model.api_base=http://127.0.0.1:9/v1",
+               "model.api_key=sk-local-test-key-123", "model.max_attempts=1", "layouts=1",
+               f"hydra.run.dir={tmp_path}", timeout=300)
+    assert out.returncode == 2
+    assert "the run stopped" in out.stderr and "rerun the same command" in out.stderr
+    assert "Traceback" not in out.stderr and "sk-local-test-key-123" not in out.stderr

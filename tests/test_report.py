@@ -95,3 +95,10 @@ def test_atomic_writes_follow_the_umask(tmp_path):
     atomic_write_text(tmp_path / "a.txt", "x")
     mode = stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode)
     assert mode == 0o666 & ~_UMASK
+
+
+def test_report_uses_the_latest_settings_only(tmp_path):
+    append_jsonl(tmp_path / "results.jsonl", row("lift", "Open", 0, 0, fingerprint="old"))
+    append_jsonl(tmp_path / "results.jsonl", row("lift", "Open", 0, 100, fingerprint="new"))
+    assert write_reports(tmp_path, plots=False)["overall"] == 100
+    assert len(read_jsonl(tmp_path / "results.jsonl")) == 2  # nothing is deleted

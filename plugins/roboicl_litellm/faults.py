@@ -16,6 +16,8 @@ rerunning the same command resumes from the next one.
 
 from __future__ import annotations
 
+from roboicl_core.contracts import ModelUnavailableError
+
 import email.utils
 import json
 import time
@@ -38,7 +40,7 @@ _CONTEXT_MARKERS = ("context_length_exceeded", "context window", "maximum contex
                     "prompt is too long")
 
 
-class ProviderError(RuntimeError):
+class ProviderError(ModelUnavailableError):
     """The provider gave no usable reply: retries ran out or the failure is deterministic.
 
     ``kind`` is the fault class (``rate_limit``, ``server``, ``timeout``, ``connection``,
