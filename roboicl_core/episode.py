@@ -202,6 +202,25 @@ def _safety_hold_notice(start: int, reason: str) -> str:
     )
 
 
+MAX_REPLAYED_ARGUMENTS = 4000
+"""Longest invalid ``act`` argument string replayed verbatim in later requests (characters)."""
+
+
+def _replayable(call: ActCall) -> ActCall:
+    """The call as later requests show it: an oversized invalid payload is cut to a marked excerpt.
+
+    The model still sees what it sent and why it was refused, without re-sending megabytes on
+    every correction; the full reply stays in the run directory (``replies/NNNN.json``).
+    """
+    if len(call.arguments) <= MAX_REPLAYED_ARGUMENTS:
+        return call
+    excerpt = json.dumps({
+        "truncated_invalid_arguments": call.arguments[: MAX_REPLAYED_ARGUMENTS // 2],
+        "original_length_chars": len(call.arguments),
+    })
+    return replace(call, arguments=excerpt)
+
+
 def run_episode(
     embodiment: Embodiment,
     task: TaskSpec,
@@ -418,7 +437,7 @@ def run_episode(
             call: ActCall = reply.call
             parsed = parse_act(call.arguments, spec, plan_rows, obs.step)
             if isinstance(parsed, InvalidActionReceipt):
-                exchange = Exchange(call, parsed.to_json())
+                exchange = Exchange(_replayable(call), parsed.to_json())
                 tail.append(exchange)
                 pending.append(exchange)
                 rec.receipt(index, exchange.receipt, "invalid")

@@ -101,3 +101,15 @@ def test_privileged_progress_never_enters_a_request(arm):
     for v in arm.target:  # the privileged target position appears nowhere
         assert f"{v:.5f}"[:-1] not in text
     assert "not supplied to policy" in text
+
+
+def test_oversized_invalid_call_is_replayed_as_a_marked_excerpt(arm):
+    from roboicl_core.episode import MAX_REPLAYED_ARGUMENTS
+
+    huge = json.dumps({"actions": [[0.0] * 7] * 5, "execution_note": "x" * 100_000})
+    model = ListModel([huge, still(5)])
+    run_episode(arm, REACH_TASK, 0, 0, model, anchored(), EpisodeSettings(slots=5, step_limit=5))
+    second = json.dumps(model.requests[1].to_json())
+    assert "invalid_action_tensor" in second and "original_length_chars" in second
+    first = json.dumps(model.requests[0].to_json())
+    assert len(second) - len(first) < 3 * MAX_REPLAYED_ARGUMENTS  # not the 100 kB payload again
