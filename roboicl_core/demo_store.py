@@ -64,9 +64,16 @@ def _calib_from_json(text: str) -> dict[str, CameraCalibration]:
     }
 
 
-def content_sha256(arrays: dict[str, np.ndarray], frames: dict[str, Sequence[bytes]]) -> str:
-    """Hash of a demonstration's numeric data and JPEG frames, in a fixed key order."""
+HASHED_ATTRS = ("task", "layout", "seed", "success", "source_id", "calibration")
+"""Demonstration attributes covered by the content hash (the rest is provenance)."""
+
+
+def content_sha256(arrays: dict[str, np.ndarray], frames: dict[str, Sequence[bytes]],
+                   attrs: dict[str, Any] | None = None) -> str:
+    """Hash of a demonstration's numeric data, JPEG frames and identifying attributes."""
     h = hashlib.sha256()
+    if attrs is not None:
+        h.update(json.dumps({k: attrs[k] for k in HASHED_ATTRS}, sort_keys=True).encode())
     for key in sorted(arrays):
         a = np.ascontiguousarray(np.asarray(arrays[key], dtype=np.float64))
         h.update(key.encode())
@@ -132,7 +139,10 @@ class DemoStore:
         path = self.path(traj.embodiment, traj.task)
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays = _trajectory_arrays(traj, spec)
-        digest = content_sha256(arrays, traj.frames)
+        hashed = {"task": traj.task, "layout": int(traj.layout), "seed": int(traj.seed),
+                  "success": bool(traj.success), "source_id": traj.source_id,
+                  "calibration": _calib_to_json(traj.calibration)}
+        digest = content_sha256(arrays, traj.frames, hashed)
         with h5py.File(path, "a") as f:
             data = f.require_group("data")
             data.attrs["env_args"] = json.dumps(
@@ -195,7 +205,12 @@ def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentS
             arrays[key] = np.asarray(obj[()])
 
     g.visititems(visit)
-    digest = content_sha256(arrays, frames)
+    attrs = {k: g.attrs.get(k) for k in HASHED_ATTRS}
+    attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in attrs.items()}
+    attrs["layout"], attrs["seed"] = int(attrs["layout"]), int(attrs["seed"])
+    attrs["success"] = bool(attrs["success"])
+    attrs["task"], attrs["source_id"] = str(attrs["task"]), str(attrs["source_id"])
+    digest = content_sha256(arrays, frames, attrs)
     if digest != g.attrs["content_sha256"]:
         raise DemoIntegrityError(
             f"{path}:/data/{name} fails its content hash (stored {g.attrs['content_sha256'][:12]}…, "

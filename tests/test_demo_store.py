@@ -115,6 +115,18 @@ def test_tampered_frame_is_refused(tmp_path):
         store.load(spec.name, "put_bottles", spec)
 
 
+@pytest.mark.parametrize("attr,value", [("layout", 99), ("success", False), ("calibration", "{}")])
+def test_tampered_attribute_is_refused(tmp_path, attr, value):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    store.append(demo(spec, 20), spec)
+    assert len(store.load(spec.name, "put_bottles", spec)) == 1
+    with h5py.File(store.path(spec.name, "put_bottles"), "a") as f:
+        f["data/demo_0"].attrs[attr] = value
+    with pytest.raises(DemoIntegrityError):
+        store.load(spec.name, "put_bottles", spec)
+
+
 def test_missing_store_names_the_record_command(tmp_path):
     spec = h.franka_spec()
     store = DemoStore(tmp_path / "nowhere")
