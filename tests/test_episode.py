@@ -7,33 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.memory import SELECTORS
-from roboicl_core.types import ActCall, ModelReply, Usage
 from roboicl_models.scripted import ScriptedModel
+from list_model import ListModel
 from toy_arm import REACH_TASK, ToyArm
-
-
-class ListModel:
-    """Answers with a fixed list of raw argument strings (None = a reply without a tool call)."""
-
-    name = "list"
-
-    def __init__(self, replies):
-        self.replies = list(replies)
-        self.requests = []
-
-    def start_episode(self, info: EpisodeInfo) -> None:
-        self.info = info
-
-    def propose(self, request) -> ModelReply:
-        self.requests.append(request)
-        i = len(self.requests) - 1
-        args = self.replies[min(i, len(self.replies) - 1)]
-        if args is None:
-            return ModelReply(call=None, usage=Usage(calls=1), error="the reply held no act tool call")
-        return ModelReply(call=ActCall(f"call_{i}", args), usage=Usage(calls=1, input_tokens=10))
 
 
 def still(h: int, d: int = 7) -> str:

@@ -13,42 +13,22 @@ import pytest
 
 import fake_provider as fp
 from roboicl_core import plugins
-from roboicl_core.contracts import EpisodeInfo, Gate, GateContext
+from roboicl_core.contracts import Gate, GateContext
 from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.gates import NoGate
 from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import act_tool, message_bytes
 from roboicl_core.types import (
-    ActCall,
     ArmState,
     GateJudgment,
-    ModelReply,
     Observation,
     RobotState,
     Usage,
 )
+from list_model import ListModel
 from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 P, H = 15, 5
-
-
-class ListModel:
-    """Answers every request with the next raw argument string (the last one repeats)."""
-
-    name = "list"
-
-    def __init__(self, replies):
-        self.replies = list(replies)
-        self.requests = []
-
-    def start_episode(self, info: EpisodeInfo) -> None:
-        self.info = info
-
-    def propose(self, request) -> ModelReply:
-        self.requests.append(request)
-        i = len(self.requests) - 1
-        args = self.replies[min(i, len(self.replies) - 1)]
-        return ModelReply(call=ActCall(f"call_{i}", args), usage=Usage(calls=1, input_tokens=10))
 
 
 class ScriptGate:
@@ -194,7 +174,7 @@ def test_an_event_inside_a_reused_segment_ends_reuse_with_plan_row_indices():
         dx = [0.001] * H + [0.01] * (P - H)  # segment 1 stays inside; segment 2 hits the wall
         model = ListModel([plan(dx=dx), plan(dx=0.0)])
         gate = ScriptGate([True])
-        result = run(arm, model, gate, step_limit=3 * H)
+        run(arm, model, gate, step_limit=3 * H)
         # asked once about the first plan (after its clean segment), never after the event
         assert [c.step for c in gate.contexts if c.extra["plan_start_step"] == 0] == [H]
         receipt = last_receipt(model.requests[1])

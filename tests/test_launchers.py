@@ -9,7 +9,6 @@ import sys
 
 import pytest
 
-from conftest import REPO
 
 
 def multirun(tmp_path, *launcher: str) -> list[dict]:

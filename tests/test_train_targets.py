@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from roboicl_core.demos import TrainBlock, Trajectory, build_train_bundle, window_rows, window_valid_mask
-from roboicl_core.geometry import accumulate_pose, quat_from_rotvec, quat_mul
+from roboicl_core.geometry import accumulate_pose
 from roboicl_core.images import encode_jpeg
 from roboicl_core.types import ArmCommand, ArmSpec, ArmState, CameraSpec, EmbodimentSpec, RobotState
 

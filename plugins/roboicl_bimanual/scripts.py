@@ -19,7 +19,6 @@ import numpy as np
 from roboicl_core.geometry import mat_to_quat, quat_to_mat
 
 from .expert import (
-    FAST,
     SLOW,
     Waypoint,
     carried_pose,
