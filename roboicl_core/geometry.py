@@ -157,6 +157,20 @@ def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> np.ndarray:
     return np.r_[b[:3] - a[:3], rotvec_between(b[3:], a[3:])]
 
 
+def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
+                  max_rotation: float) -> tuple[np.ndarray, bool]:
+    """One step from ``pose`` towards ``goal``: the ``pose_delta``, its translation and rotation
+    each scaled down to their bound, and whether this step arrives (both parts within bound)."""
+    d = pose_delta(pose, goal)
+    dist = float(np.linalg.norm(d[:3]))
+    angle = float(np.linalg.norm(d[3:]))
+    if dist > max_translation:
+        d[:3] *= max_translation / dist
+    if angle > max_rotation:
+        d[3:] *= max_rotation / angle
+    return d, dist <= max_translation and angle <= max_rotation
+
+
 def wrap_angle(x: ArrayLike) -> np.ndarray:
     """Angles wrapped to ``[-π, π)`` (for differences of periodic joints)."""
     return (np.asarray(x, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
@@ -166,6 +180,7 @@ __all__ = [
     "QUAT_NORM_TOLERANCE",
     "SMALL_ANGLE_RAD",
     "accumulate_pose",
+    "bounded_delta",
     "mat_to_quat",
     "orientation_error",
     "pose_delta",

@@ -153,3 +153,18 @@ def test_pose_delta_inverts_accumulate():
 def test_wrap_angle():
     assert np.allclose(wrap_angle([0.1, 2 * math.pi + 0.1, -2 * math.pi - 0.1, 3.5]),
                        [0.1, 0.1, -0.1, 3.5 - 2 * math.pi])
+
+
+def test_bounded_delta_scales_each_part_to_its_bound_and_reports_arrival():
+    from roboicl_core.geometry import bounded_delta, pose_delta
+
+    pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    goal = accumulate_pose(pose, [0.3, 0.4, 0.0, 0.0, 0.0, 0.6])
+    d, arrived = bounded_delta(pose, goal, 0.05, 0.1)
+    assert not arrived
+    assert np.isclose(np.linalg.norm(d[:3]), 0.05) and np.isclose(np.linalg.norm(d[3:]), 0.1)
+    full = pose_delta(pose, goal)
+    assert np.allclose(d[:3] / 0.05, full[:3] / np.linalg.norm(full[:3]))
+    near = accumulate_pose(pose, [0.01, 0.0, 0.0, 0.0, 0.0, 0.05])
+    d, arrived = bounded_delta(pose, near, 0.05, 0.1)
+    assert arrived and np.allclose(accumulate_pose(pose, d), near)

@@ -20,9 +20,9 @@ import numpy as np
 
 from roboicl_core.geometry import (
     accumulate_pose,
+    bounded_delta,
     mat_to_quat,
     quat_to_mat,
-    rotvec_between,
 )
 
 from .scene import ARMS
@@ -208,7 +208,7 @@ class ScriptedExpert:
                 grippers.update(wp.grippers)
                 reached = True
                 for a, arm in enumerate(ARMS):
-                    delta, at_goal = _step_towards(virtual[arm], goals[arm], wp.speed, wp.turn)
+                    delta, at_goal = bounded_delta(virtual[arm], goals[arm], wp.speed, wp.turn)
                     virtual[arm] = accumulate_pose(virtual[arm], delta)
                     rows[k, 7 * a : 7 * a + 6] = delta
                     reached &= at_goal
@@ -225,18 +225,6 @@ class ScriptedExpert:
         current = self._waypoints[self._idx].label if not self.done else "done: hold still"
         self.note = f"scripted expert: {current}"
         return rows
-
-
-def _step_towards(pose: np.ndarray, goal: np.ndarray, speed: float, turn: float) -> tuple[np.ndarray, bool]:
-    dp = goal[:3] - pose[:3]
-    dist = float(np.linalg.norm(dp))
-    if dist > speed:
-        dp = dp * (speed / dist)
-    dr = rotvec_between(goal[3:], pose[3:])
-    ang = float(np.linalg.norm(dr))
-    if ang > turn:
-        dr = dr * (turn / ang)
-    return np.r_[dp, dr], dist <= speed and ang <= turn
 
 
 def expert_for(embodiment) -> ScriptedExpert:

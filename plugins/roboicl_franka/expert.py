@@ -17,6 +17,7 @@ import numpy as np
 
 from roboicl_core.geometry import (
     accumulate_pose,
+    bounded_delta,
     mat_to_quat,
     orientation_error,
     quat_from_rotvec,
@@ -93,15 +94,9 @@ def step_rows(start: np.ndarray, goal: np.ndarray, gripper: float, horizon: int,
     pose = np.array(start, dtype=float)
     q = None if q_start is None else np.asarray(q_start, float)
     for k in range(horizon):
-        d = goal[:3] - pose[:3]
-        n = float(np.linalg.norm(d))
-        if n > max_m:
-            d *= max_m / n
-        r = rotvec_between(goal[3:], pose[3:])
-        a = float(np.linalg.norm(r))
-        if a > max_rad:
-            r *= max_rad / a
-        nxt = accumulate_pose(pose, np.r_[d, r])
+        step, _ = bounded_delta(pose, goal, max_m, max_rad)
+        d, r = step[:3], step[3:]
+        nxt = accumulate_pose(pose, step)
         if joints is not None and q is not None and max_joint_rad > 0:
             q_next = joints(nxt, q)
             dq = float(np.max(np.abs(q_next - q)))

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roboicl_core.geometry import accumulate_pose, mat_to_quat, rotvec_between
+from roboicl_core.geometry import accumulate_pose, bounded_delta, mat_to_quat
 
 from .tasks import CUBE_HALF_M
 
@@ -97,7 +97,7 @@ class PlaceCubeExpert:
         last = len(self._waypoints) - 1
         for k in range(horizon):
             wp = self._waypoints[min(index, last)]
-            delta, reached = _step_towards(pose, wp.pose, wp.speed, TURN_RAD)
+            delta, reached = bounded_delta(pose, wp.pose, wp.speed, TURN_RAD)
             pose = accumulate_pose(pose, delta)
             rows[k, :6] = delta
             rows[k, 6] = wp.gripper
@@ -111,15 +111,3 @@ class PlaceCubeExpert:
         self._plan_step = self._arm.step
         self.note = self._waypoints[min(self._index, last)].label if not self.done else "done: hold still"
         return rows
-
-
-def _step_towards(pose: np.ndarray, goal: np.ndarray, speed: float, turn: float) -> tuple[np.ndarray, bool]:
-    dp = goal[:3] - pose[:3]
-    dist = float(np.linalg.norm(dp))
-    if dist > speed:
-        dp = dp * (speed / dist)
-    dr = rotvec_between(goal[3:], pose[3:])
-    angle = float(np.linalg.norm(dr))
-    if angle > turn:
-        dr = dr * (turn / angle)
-    return np.r_[dp, dr], dist <= speed and angle <= turn
