@@ -15,6 +15,7 @@ command: run            # run | record  (set by `python -m roboicl_core record .
 tasks: null             # several tasks in one suite: tasks=all or tasks=[lift,stack] (overrides task)
 shots: 0                # K demonstrations in the TRAIN context
 blocks_per_demo: auto   # J windows per demonstration; auto: 12 at K=1, 5 at K>=2
+window_method: uniform  # TRAIN windows: uniform (paper rule) | gripper_events (shot-scaling heuristic)
 memory_slots: auto      # B LIVE slots; auto: 25 at K=0, 12 at K=1, 5 at K>=2
 horizon: auto           # H action rows per call; auto: from the task's step limit (paper table)
 plan_rows: null         # rows predicted per call (P >= H); null: P = H. H rows run per segment and

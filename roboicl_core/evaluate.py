@@ -40,6 +40,8 @@ def fingerprint(settings: RunSettings) -> str:
         keys["plan_rows"] = settings.plan_rows
     if settings.max_reused_segments is not None:
         keys["max_reused_segments"] = settings.max_reused_segments
+    if settings.shots and settings.extra.get("window_method", "uniform") != "uniform":
+        keys["window_method"] = settings.extra["window_method"]
     return hashlib.sha256(json.dumps(keys, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -118,9 +120,7 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
     ensure_demonstrations(store, embodiment_factory, task, settings.shots, seed=settings.seed,
                           progress=progress)
     trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
-    method = "terminal_fallback" if task.terminal_fallback else (
-        "gripper_events" if settings.shots >= 3 and settings.extra.get("window_method") == "gripper_events"
-        else settings.extra.get("window_method", "uniform"))
+    method = "terminal_fallback" if task.terminal_fallback else settings.extra.get("window_method", "uniform")
     return build_train_bundle(trajectories, spec, horizon, settings.blocks_per_demo, method=method)
 
 

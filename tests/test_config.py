@@ -112,3 +112,12 @@ def test_cli_reports_an_unreachable_provider_in_one_line(tmp_path):
     assert out.returncode == 2
     assert "the run stopped" in out.stderr and "rerun the same command" in out.stderr
     assert "Traceback" not in out.stderr and "sk-local-test-key-123" not in out.stderr
+
+
+def test_window_method_changes_the_resume_fingerprint():
+    from roboicl_core.evaluate import fingerprint
+
+    base = resolve(composed("shots=3"), plugins.registry())
+    same = resolve(composed("shots=3", "window_method=uniform"), plugins.registry())
+    other = resolve(composed("shots=3", "window_method=gripper_events"), plugins.registry())
+    assert fingerprint(base) == fingerprint(same) != fingerprint(other)
