@@ -150,7 +150,8 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
     atomic_write_json(run_dir / "provenance.json", provenance())
     fp = fingerprint(settings)
     results_path = run_dir / RESULTS_JSONL
-    done = {r["key"] for r in read_jsonl(results_path) if r.get("fingerprint") == fp}
+    rows = [r for r in read_jsonl(results_path) if r.get("fingerprint") == fp]
+    done = {r["key"] for r in rows}
 
     factory = registry.get("embodiment", settings.embodiment)
     make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731
@@ -172,7 +173,6 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
         for layout in settings.layouts
         if episode_key(task.name, layout, settings.shots, settings.seed) not in done
     ]
-    rows = [r for r in read_jsonl(results_path) if r.get("fingerprint") == fp]
     bar = tqdm(total=len(settings.tasks) * len(settings.layouts), initial=len(done),
                desc="episodes", unit="ep", disable=not progress)
     embodiment = None
