@@ -30,6 +30,7 @@ from .types import (
     ARM_ACTION_WIDTH,
     ActionChunk,
     ArmCommand,
+    ArmSpec,
     EmbodimentSpec,
     ExecutionReceipt,
     IKResult,
@@ -46,6 +47,8 @@ MAX_ARGUMENT_CHARS = 1_000_000
 BOUND_TOLERANCE = 1e-6
 #: Consecutive over-limit tracking residuals that interrupt a chunk.
 TRACKING_CONSECUTIVE = 2
+#: Bisection steps for a refused row's largest admissible scale (1/128 resolution, ~8 IK solves).
+ADMISSIBLE_SCALE_BISECTIONS = 7
 
 ACT_FIELDS = ("actions", "execution_note")
 _ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
@@ -270,6 +273,33 @@ def _r6(x: float) -> float:
     return round(float(x), 6)
 
 
+def refusal_summary(receipt: Mapping[str, Any]) -> str:
+    """Why one zero-step receipt refused its call, in a short phrase (for the safety-hold line)."""
+    if receipt.get("error"):
+        return f"{receipt['error']}: {str(receipt.get('detail', ''))[:120]}"
+    for event in receipt.get("controller_events") or []:
+        kind = str(event.get("type", "refused"))
+        row = event.get("action_index")
+        where = f" at row {row}" if row is not None else ""
+        parts = []
+        for v in event.get("violations") or []:
+            error = v.get("error", "")
+            if error == "joint_target_jump":
+                parts.append(f"{v.get('arm')} {v.get('joint')} would jump {v.get('max_current_delta_rad')} rad "
+                             f"(largest admissible scale {v.get('largest_admissible_scale')})")
+            elif error == "target_outside_workspace":
+                parts.append(f"{v.get('arm')} target {v.get('target_position_m')} outside the workspace "
+                             f"(nearest {v.get('nearest_admissible_position_m')})")
+            elif error == "target_unreachable":
+                parts.append(f"{v.get('arm')} target out of reach by {v.get('position_error_m')} m")
+            else:
+                parts.append(f"{v.get('arm')} {error}")
+        if event.get("reason"):
+            parts.append(str(event["reason"])[:120])
+        return f"{kind}{where}" + (f" ({'; '.join(parts)})" if parts else "")
+    return "no motion"
+
+
 # --------------------------------------------------------------------------------------------------
 # Execution
 # --------------------------------------------------------------------------------------------------
@@ -428,7 +458,14 @@ class Executor:
             results = self.embodiment.solve_ik({n: c.pose for n, c in commands.items()}, seed)
             joint_targets, violations = self._check_ik(results, observed, seed)
             if violations:
-                events.append(self._rejection("action_rejected_ik_continuity", k, dispatched, violations))
+                for v in violations:
+                    if v["error"] == "joint_target_jump":
+                        a = spec.arm_names.index(v["arm"])
+                        v["largest_admissible_scale"] = self._admissible_scale(
+                            v["arm"], poses[v["arm"]], rows[k, spec.arm_slice(a)][:6], observed, seed)
+                unreachable = any(v["error"] == "target_unreachable" for v in violations)
+                kind = "action_rejected_unreachable" if unreachable else "action_rejected_ik_continuity"
+                events.append(self._rejection(kind, k, dispatched, violations))
                 rejected = True
                 break
 
@@ -523,14 +560,17 @@ class Executor:
                 )
                 continue
             if not getattr(res, "success", False):
-                violations.append(
-                    {
-                        "arm": arm.name,
-                        "error": "ik_failed",
-                        "position_error_m": _r6(res.position_error_m),
-                        "rotation_error_rad": _r6(res.rotation_error_rad),
-                    }
-                )
+                # The solver iterates to its tolerance, so a miss means the pose is out of reach.
+                entry = {
+                    "arm": arm.name,
+                    "error": "target_unreachable",
+                    "position_error_m": _r6(res.position_error_m),
+                    "rotation_error_rad": _r6(res.rotation_error_rad),
+                }
+                reached = getattr(res, "reached_pose", None)
+                if reached is not None and np.all(np.isfinite(reached)):
+                    entry["nearest_reachable_position_m"] = [_r6(v) for v in np.asarray(reached)[:3]]
+                violations.append(entry)
                 continue
             periodic = self._periodic.get(arm.name)
             d_obs = np.abs(_joint_delta(q, observed[arm.name], periodic))
@@ -551,6 +591,38 @@ class Executor:
             targets[arm.name] = q
         return targets, violations
 
+    def _continuous(self, arm: ArmSpec, res: Any, observed: np.ndarray, seed: np.ndarray) -> bool:
+        q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
+        if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)) or not getattr(res, "success", False):
+            return False
+        periodic = self._periodic.get(arm.name)
+        worst = max(np.abs(_joint_delta(q, observed, periodic)).max(), np.abs(_joint_delta(q, seed, periodic)).max())
+        return bool(worst <= self.spec.max_joint_step_rad)
+
+    def _admissible_scale(self, arm_name: str, pose: np.ndarray, increment: np.ndarray,
+                          observed: Mapping[str, np.ndarray], seed: Mapping[str, np.ndarray]) -> float:
+        """The largest factor (two decimals, rounded down) by which the refused row's increment
+        passes IK and the continuity guard from the same state; 0 when even holding still fails
+        (the arm lags its previous target by more than the limit)."""
+        arm = next(a for a in self.spec.arms if a.name == arm_name)
+
+        def passes(scale: float) -> bool:
+            try:
+                target = accumulate_pose(pose, scale * np.asarray(increment, float))
+            except ValueError:
+                return False
+            target = np.asarray(target, dtype=np.float32).astype(float)
+            res = self.embodiment.solve_ik({arm_name: target}, {arm_name: seed[arm_name]}).get(arm_name)
+            return self._continuous(arm, res, observed[arm_name], seed[arm_name])
+
+        lo, hi = 0.0, 1.0
+        if not passes(0.0):
+            return 0.0
+        for _ in range(ADMISSIBLE_SCALE_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if passes(mid) else (lo, mid)
+        return math.floor(lo * 100.0) / 100.0
+
     def _workspace_violations(self, commands: Mapping[str, ArmCommand]) -> list[dict[str, Any]]:
         lo, hi = self.spec.workspace_low, self.spec.workspace_high
         if lo is None and hi is None:
@@ -566,6 +638,7 @@ class Executor:
                         "arm": name,
                         "error": "target_outside_workspace",
                         "target_position_m": [_r6(v) for v in p],
+                        "nearest_admissible_position_m": [_r6(v) for v in np.clip(p, lo_a, hi_a)],
                         "workspace_low": None if lo is None else list(lo),
                         "workspace_high": None if hi is None else list(hi),
                     }
@@ -649,6 +722,7 @@ __all__ = [
     "is_utf8_text",
     "ledger_sha256",
     "parse_act",
+    "refusal_summary",
     "row_layout",
     "tracking_residual",
 ]

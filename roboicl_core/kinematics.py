@@ -6,13 +6,16 @@ slide) on the path root -> tip becomes a pinocchio joint placed where MuJoCo pla
 bodies above the root are frozen at ``qpos0``. ``from_urdf`` reads a URDF and locks every joint that
 is not in the chain. Either way the chain answers in the WORLD frame.
 
-The IK runs a few DLS iterations per control step from the previous target (about 3 suffice for
-per-step increments of a few centimetres); a solve that ends outside the success bounds is reported
-as ``IKResult(success=False)``, never raised, because the executor turns it into a receipt.
+The IK iterates damped least squares with adaptive damping from the previous target until the
+tolerance (a per-step increment converges in 2-4 iterations; at most ``MAX_ITERATIONS``); a solve
+that ends outside the success bounds is reported as ``IKResult(success=False)`` with the closest pose
+it reached, never raised, because the executor turns it into a receipt.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -27,6 +30,8 @@ _MJ_FREE, _MJ_BALL, _MJ_SLIDE, _MJ_HINGE = 0, 1, 2, 3
 #: Default bounds for ``IKResult.success``: a per-step target missed by less than this still tracks.
 DEFAULT_SUCCESS_POSITION_M = 5e-3
 DEFAULT_SUCCESS_ROTATION_RAD = 0.05
+#: Most solver iterations per target; it stops as soon as the tolerance is met.
+MAX_ITERATIONS = 20
 
 _TIP_FRAME = "roboicl_tip"
 
@@ -295,7 +300,7 @@ class KinematicChain:
         self,
         target_pose7: Sequence[float],
         q_seed: Sequence[float],
-        iterations: int = 3,
+        iterations: int = MAX_ITERATIONS,
         damping: float = 1e-2,
         tol_pos: float = 1e-4,
         tol_rot: float = 1e-3,
@@ -305,11 +310,22 @@ class KinematicChain:
         """Damped least squares towards a world pose, from ``q_seed``, within the joint limits.
 
         Each iteration solves ``(J Jᵀ + λ² I) y = e`` with ``J`` the tip Jacobian in
-        LOCAL_WORLD_ALIGNED axes and ``e = [p* - p, log3(R* Rᵀ)]``, then clips to the limits.
-        With ``posture`` (a rest configuration), a redundant arm also moves a ``posture_gain``
-        fraction towards it inside the Jacobian's null space, so long motions do not drift into
-        awkward configurations; the tip error is unaffected to first order.
+        LOCAL_WORLD_ALIGNED axes and ``e = [p* - p, log3(R* Rᵀ)]``, clips to the limits, and keeps
+        the step only if it lowers the error (Levenberg-Marquardt: λ halves after a kept step and
+        grows fourfold after a refused one). It stops at the tolerance or after ``iterations``
+        tries; a per-step target from a warm start converges in 2-4. With ``posture`` (a rest
+        configuration), a redundant arm also moves a ``posture_gain`` fraction towards it inside
+        the Jacobian's null space, so long motions do not drift into awkward configurations.
+        A target the arm cannot reach ends with ``success=False`` and ``reached_pose`` the closest
+        pose the solve found. BLAS runs single-threaded here: OpenBLAS threads on 6x6 matrices
+        cost 10x more than the algebra when the cores are busy with physics and rendering.
         """
+        with _one_blas_thread():
+            return self._solve(target_pose7, q_seed, int(iterations), float(damping), float(tol_pos),
+                               float(tol_rot), posture, float(posture_gain))
+
+    def _solve(self, target_pose7, q_seed, iterations, damping, tol_pos, tol_rot, posture,
+               posture_gain) -> IKResult:
         seed = np.asarray(q_seed, dtype=float).reshape(-1)
         if seed.shape != (self.nq,):
             raise ValueError(f"q_seed needs {self.nq} numbers {self.joint_names}, got {seed.size}")
@@ -327,40 +343,70 @@ class KinematicChain:
         R_t = quat_to_mat(target[3:])
         lo = (self.lower - self._q_offset)[self._order]
         hi = (self.upper - self._q_offset)[self._order]
-        lam2 = float(damping) ** 2
-        qp = self._to_pin(seed)
         rest = None
         if posture is not None and self.nq > 6:
             rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
-        done = 0
         model, data, fid = self.model, self.data, self.frame_id
-        while True:
-            last = done >= iterations
-            # One kinematics pass serves both the error and (unless this is the last look) the Jacobian.
-            if last:
-                pin.forwardKinematics(model, data, qp)
-            else:
-                pin.computeJointJacobians(model, data, qp)
+
+        def look(qp: np.ndarray) -> tuple[np.ndarray, float, float, float, pin.SE3]:
+            pin.computeJointJacobians(model, data, qp)
             M = pin.updateFramePlacement(model, data, fid)
-            e = np.r_[p_t - M.translation, pin.log3(R_t @ M.rotation.T)]
-            pos_err = float(np.linalg.norm(e[:3]))
-            rot_err = float(np.linalg.norm(e[3:]))
-            if last or (pos_err < tol_pos and rot_err < tol_rot):
-                break
-            J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            pinv = J.T @ np.linalg.inv(J @ J.T + lam2 * self._eye6)
+            e = np.empty(6)
+            e[:3] = p_t - M.translation
+            e[3:] = pin.log3(R_t @ M.rotation.T)
+            pe, re = math.sqrt(e[:3] @ e[:3]), math.sqrt(e[3:] @ e[3:])
+            return e, math.hypot(pe, _ROTATION_WEIGHT * re), pe, re, M
+
+        qp = self._to_pin(seed)
+        e, err, pos_err, rot_err, M = look(qp)
+        J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        lam = max(damping, _MIN_DAMPING)
+        done = 0
+        while done < iterations and not (pos_err < tol_pos and rot_err < tol_rot):
+            pinv = J.T @ np.linalg.inv(J @ J.T + lam * lam * self._eye6)
             step = pinv @ e
             if rest is not None:
                 step = step + (np.eye(len(qp)) - pinv @ J) @ (posture_gain * (rest - qp))
-            qp = np.clip(qp + step, lo, hi)
+            candidate = np.clip(qp + step, lo, hi)
+            e_c, err_c, pe_c, re_c, M_c = look(candidate)
             done += 1
+            if err_c < err:
+                qp, e, err, pos_err, rot_err, M = candidate, e_c, err_c, pe_c, re_c, M_c
+                J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+                lam = max(lam * 0.5, _MIN_DAMPING)
+            else:
+                lam = min(lam * 4.0, _MAX_DAMPING)
         ok = bool(
             np.isfinite(pos_err)
             and pos_err <= max(tol_pos, self.success_position_m)
             and rot_err <= max(tol_rot, self.success_rotation_rad)
         )
         return IKResult(q=self._from_pin(qp), success=ok, position_error_m=pos_err,
-                        rotation_error_rad=rot_err, iterations=done)
+                        rotation_error_rad=rot_err, iterations=done,
+                        reached_pose=np.r_[M.translation, mat_to_quat(M.rotation)])
+
+
+#: Weight of rotation (rad) against translation (m) when the solver compares errors: 1 mrad ~ 0.1 mm.
+_ROTATION_WEIGHT = 0.1
+_MIN_DAMPING, _MAX_DAMPING = 1e-3, 1.0
+
+
+_BLAS: Any = None
+
+
+def _one_blas_thread() -> Any:
+    """A context that limits BLAS to one thread (threadpoolctl), built once per process."""
+    global _BLAS
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS = ThreadpoolController()
+        except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+            _BLAS = False
+    if _BLAS is False:
+        return contextlib.nullcontext()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 def _mj_body_id(model: Any, name: str) -> int:
@@ -371,4 +417,4 @@ def _mj_body_id(model: Any, name: str) -> int:
         raise ValueError(f"body {name!r} is not in the MuJoCo model; bodies are {names}") from None
 
 
-__all__ = ["DEFAULT_SUCCESS_POSITION_M", "DEFAULT_SUCCESS_ROTATION_RAD", "KinematicChain"]
+__all__ = ["DEFAULT_SUCCESS_POSITION_M", "DEFAULT_SUCCESS_ROTATION_RAD", "MAX_ITERATIONS", "KinematicChain"]

@@ -126,6 +126,7 @@ def instructions_text(
         f"Bounds per step and per arm: translation norm ≤ {_fmt(spec.max_translation_m)} m and "
         f"rotation-vector norm ≤ {_fmt(spec.max_rotation_rad)} rad (Euclidean norms, not per-axis "
         "limits). A call with any row outside the bounds executes nothing and returns an invalid-action receipt.",
+        *_workspace_rule(spec),
         _rows_rule(horizon, plan_rows)
         + f"Commands run at {_fmt(spec.control_hz)} Hz, one row per control step. The episode ends after "
         f"{step_limit} steps or when the environment ends it; keep acting until then.",
@@ -153,7 +154,11 @@ def instructions_text(
         "Before each LIVE step the controller solves inverse kinematics and rejects a solution whose joint "
         f"change exceeds {_fmt(spec.max_joint_step_rad)} rad relative to the observed joints or to the "
         "previous accepted target. A rejected step moves no arm and no gripper, and the rest of the chunk "
-        "is discarded; replan with smaller increments."
+        "is discarded; replan with smaller increments. The receipt's largest_admissible_scale is the "
+        "factor by which the refused row would have passed (0: even holding still jumps, so replan from "
+        "the latest observation). A target the arm cannot reach is refused with its "
+        "nearest_reachable_position_m. After repeated refusals the controller holds the arm for one step "
+        "and says why."
     )
     width, height = mosaic_size(spec)
     offsets = camera_offsets(spec)
@@ -185,6 +190,24 @@ def instructions_text(
             f"top-left coordinates with no pixel-centre correction. This covers `{head}` only."
         )
     return "\n\n".join(rules)
+
+
+def _workspace_rule(spec: EmbodimentSpec) -> list[str]:
+    """The workspace box sentence (nothing when the embodiment has no box): the executor's own numbers."""
+    lo, hi = spec.workspace_low, spec.workspace_high
+    if lo is None and hi is None:
+        return []
+    lo = (None,) * 3 if lo is None else lo
+    hi = (None,) * 3 if hi is None else hi
+    ranges = ", ".join(
+        f"{axis} {'−∞' if a is None else _fmt(a)}..{'∞' if b is None else _fmt(b)}"
+        for axis, a, b in zip("xyz", lo, hi)
+    )
+    who = "every arm's" if len(spec.arms) > 1 else "the"
+    return [
+        f"Workspace box for {who} EE target (world frame, metres): {ranges}. A row whose accumulated "
+        "target leaves the box is refused with the nearest admissible position; the rows before it run."
+    ]
 
 
 def _rows_rule(horizon: int, plan_rows: int | None) -> str:

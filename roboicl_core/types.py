@@ -295,6 +295,8 @@ class IKResult:
     position_error_m: float
     rotation_error_rad: float
     iterations: int = 0
+    reached_pose: np.ndarray | None = None
+    """The tip pose at ``q`` (``[x, y, z, qw, qx, qy, qz]``): the closest the solve got to the target."""
 
 
 @dataclass(frozen=True)

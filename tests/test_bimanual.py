@@ -175,8 +175,8 @@ def test_progress_starts_at_zero_and_expert_obeys_the_bounds(emb):
     assert rows.shape == (10, 14)
     for a in range(2):
         block = rows[:, 7 * a : 7 * a + 7]
-        assert np.linalg.norm(block[:, :3], axis=1).max() <= 0.03
-        assert np.linalg.norm(block[:, 3:6], axis=1).max() <= 0.15
+        assert np.linalg.norm(block[:, :3], axis=1).max() <= emb.spec.max_translation_m
+        assert np.linalg.norm(block[:, 3:6], axis=1).max() <= emb.spec.max_rotation_rad
         assert ((block[:, 6] >= 0) & (block[:, 6] <= 1)).all()
     assert expert.note
 

@@ -362,6 +362,13 @@ def test_should_stop_ends_the_chunk_and_sees_every_step(arm):
     assert result.receipt.terminal is False  # only the episode loop's finalize marks a terminal receipt
 
 
+def _scaled_target(receipt, row, factor):
+    from roboicl_core.geometry import accumulate_pose
+
+    pose = np.asarray(receipt.last_submitted_command["ee_pose"], float)
+    return np.asarray(accumulate_pose(pose, factor * np.asarray(row[:6], float)), np.float32).astype(float)
+
+
 def test_continuity_rejection_at_index_k_executes_exactly_k(arm):
     k = 2
     rows = moving_rows()
@@ -379,6 +386,16 @@ def test_continuity_rejection_at_index_k_executes_exactly_k(arm):
     (v,) = event["violations"]
     assert v["arm"] == "arm" and v["joint"] in JOINTS and v["error"] == "joint_target_jump"
     assert v["max_current_delta_rad"] > 0.15 and v["limit_rad"] == 0.15
+    # The receipt says what would pass: the row scaled by largest_admissible_scale executes, a
+    # little more does not.
+    scale = v["largest_admissible_scale"]
+    assert 0.0 < scale < 0.5
+    for factor, passes in ((scale, True), (min(1.0, scale + 0.05), False)):
+        probe = Executor(arm, arm.spec, H)
+        q = probe._check_ik(  # the same seed and observed joints as the refused row
+            arm.solve_ik({"arm": _scaled_target(r, rows[k], factor)}, {"arm": result.steps[-1].joint_targets["arm"]}),
+            arm.joint_state(), {"arm": result.steps[-1].joint_targets["arm"]})
+        assert (not q[1]) is passes, (factor, q[1])
     # The rejected row changed nothing: its gripper 0.0 was not applied either.
     assert arm.gripper == 0.5
     doc = r.to_json()
@@ -436,10 +453,14 @@ def test_ik_failure_is_a_rejection_not_a_crash(arm):
     result = Executor(arm, arm.spec, H).execute(chunk(rows), arm.observe(False))
     assert result.rejected and result.receipt.executed_steps == 1
     (event,) = result.receipt.controller_events
-    assert event["type"] == "action_rejected_ik_continuity" and event["action_index"] == 1
+    assert event["type"] == "action_rejected_unreachable" and event["action_index"] == 1
     assert event["discarded_commands"] == H - 1
     (v,) = event["violations"]
-    assert v["error"] == "ik_failed" and v["position_error_m"] > 0.5
+    assert v["error"] == "target_unreachable" and v["position_error_m"] > 0.5
+    # The receipt names the closest point the arm can reach, which is much nearer than the target.
+    reach = np.array(v["nearest_reachable_position_m"])
+    target = arm.ee_pose()[:3] + [2.0, 0.0, 0.0]
+    assert np.linalg.norm(reach - target) == pytest.approx(v["position_error_m"], abs=1e-3)
 
 
 def test_malformed_ik_candidate_is_rejected(arm, monkeypatch):
@@ -524,7 +545,11 @@ def test_workspace_box_rejects_targets_outside(arm):
     assert result.receipt.executed_steps == 2 and result.rejected
     event = result.receipt.controller_events[0]
     assert event["type"] == "action_rejected_workspace" and event["action_index"] == 2
-    assert event["violations"][0]["error"] == "target_outside_workspace"
+    v = event["violations"][0]
+    assert v["error"] == "target_outside_workspace"
+    # The nearest admissible target is the refused one clipped into the box.
+    assert v["nearest_admissible_position_m"][0] == pytest.approx(x0 + 0.025, abs=1e-6)
+    assert v["nearest_admissible_position_m"][1:] == v["target_position_m"][1:]
 
 
 def test_safety_hold_holds_observed_joints_and_grippers(arm):

@@ -282,4 +282,5 @@ def test_spec_matches_the_contract():
     assert spec.head_camera == "third_person"
     assert spec.arms[0].joint_names == tuple(f"robot0_joint{i}" for i in range(1, 8))
     assert isinstance(FrankaEmbodiment(), Embodiment)
-    assert math.isclose(spec.max_translation_m, 0.03)
+    # The executable bounds (benchmarks/bench_bounds.py), not the generic 0.03 m / 0.15 rad default.
+    assert math.isclose(spec.max_translation_m, 0.01) and math.isclose(spec.max_rotation_rad, 0.015)

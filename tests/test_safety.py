@@ -172,7 +172,9 @@ def test_continuity_guard_refuses_a_target_far_from_the_robot(robot):
     assert result.rejected and result.receipt.executed_steps == 0
     (event,) = result.receipt.controller_events
     assert event["type"] == "action_rejected_ik_continuity" and event["action_index"] == 0
-    assert {v["error"] for v in event["violations"]} <= {"joint_target_jump", "ik_failed"}
+    assert {v["error"] for v in event["violations"]} == {"joint_target_jump"}
+    # Even a zero increment from the stale pose jumps: no scale of the row passes.
+    assert [v["largest_admissible_scale"] for v in event["violations"]] == [0.0]
     assert {v["arm"] for v in event["violations"]} == {arm.name}
     for name, q in emb.joint_state().items():
         np.testing.assert_array_equal(q, q0[name])

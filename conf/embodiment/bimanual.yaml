@@ -3,4 +3,4 @@
 name: bimanual
 default_task: pick_by_language
 render: true          # false: observations without camera images (state only)
-ik_iterations: 3      # damped-least-squares iterations per control step
+ik_iterations: 20     # most damped-least-squares iterations per control step (stops at 0.1 mm / 1 mrad)

@@ -5,5 +5,5 @@ width: 640            # per-camera render size; the core joins the two views int
 height: 480
 kp: 1000.0            # joint-position gain (robosuite's usual 300 lags 17/12/8 mm after 1/2/3 steps)
 damping_ratio: 1.0
-ik_iterations: 3      # damped-least-squares iterations per control step
+ik_iterations: 20     # most damped-least-squares iterations per control step (stops at 0.1 mm / 1 mrad)
 settle_steps: 8       # control steps after each reset so that dropped objects come to rest

@@ -1,7 +1,8 @@
 """The ``bimanual`` embodiment: two ViperX 300s arms in MuJoCo, three cameras, eight tasks.
 
-Control runs at 25 Hz: one ``apply`` sets the position-actuator targets and steps 20 substeps of
-2 ms. The controlled frame of each arm is link 6 (``gripper_link``). Cameras render only when an
+Control runs at 25 Hz: one ``apply`` moves the position-actuator set-points from the previous joint
+targets to the new ones over 20 substeps of 2 ms, with velocity feed-forward, so an arm reaches each
+per-step target within its control step (``ServoTuning``). The controlled frame of each arm is link 6 (``gripper_link``). Cameras render only when an
 observation asks for images, with MSAA and shadows off (about 9 ms per 640x480 view).
 """
 
@@ -42,7 +43,11 @@ SUBSTEPS = 20  # 20 x 2 ms = one 40 ms control step
 HOME_Q = np.array([0.0, -0.2778, 0.6971, 0.0, 1.1515, 0.0])
 #: Simulated time before step 0 so the arms sag onto their actuators and objects settle.
 SETTLE_S = 0.2
-IK_ITERATIONS = 3
+IK_ITERATIONS = 20  # at most; the solver stops at its tolerance
+#: Natural frequency of every arm servo (rad/s): gym-aloha's wrist gains (kp 10/50/20, no damping)
+#: let the wrist lag and ring for several steps; about 8 rad of phase per control step settles it.
+SERVO_OMEGA = 60.0
+SERVO_DAMPING_RATIO = 1.0
 
 DESCRIPTION = (
     "Two 6-DoF ViperX 300s arms with parallel grippers face each other across a table (RoboDojo-"
@@ -67,6 +72,11 @@ SPEC = EmbodimentSpec(
         CameraSpec("right_wrist", scene.IMAGE_WIDTH, scene.IMAGE_HEIGHT, role="right wrist"),
     ),
     control_hz=CONTROL_HZ,
+    # Executable per-step bounds (benchmarks/bench_bounds.py): rotation about world x costs a 6-DoF
+    # ViperX up to 1.1 rad of joint motion per rad at home, so 0.15 rad rows would meet the 0.15 rad
+    # continuity guard; near its base a 3 cm row costs the shoulder 0.153 rad. 2.5 cm / 0.12 rad run.
+    max_translation_m=0.025,
+    max_rotation_rad=0.12,
     head_camera="head",
     workspace_low=(-0.60, 0.22, 0.0),
     workspace_high=(0.60, 0.98, 0.60),
@@ -128,6 +138,38 @@ class _Scene:
         }
         self.world = World(m, self.data, self.objects)
         self.renderer: mujoco.Renderer | None = None
+        self.lead = {a: np.zeros(len(scene.joint_names(a))) for a in scene.ARMS}
+        self._tune_servos()
+
+    def _tune_servos(self) -> None:
+        """Critically damped arm servos of natural frequency ``SERVO_OMEGA`` at the home posture.
+
+        kp = I·ω², kv = 2ζ·I·ω with I the joint's effective inertia (1 / diag(M⁻¹)) at home; a joint
+        keeps gym-aloha's kp when that is stiffer (less gravity sag). ``lead`` = kv/kp turns a
+        velocity feed-forward into a set-point offset, since a MuJoCo position servo has no velocity
+        input: kp·(q_d + lead·v_d − q) − kv·q̇ = kp·(q_d − q) + kv·(v_d − q̇).
+        """
+        m, d = self.model, mujoco.MjData(self.model)
+        for a in scene.ARMS:
+            d.qpos[self.qadr[a]] = HOME_Q
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, M, d.qM)
+        Minv = np.linalg.inv(M)
+        for a in scene.ARMS:
+            dofs = [int(m.jnt_dofadr[m.joint(j).id]) for j in scene.joint_names(a)]
+            inertia = 1.0 / np.diag(Minv)[dofs]
+            # gym-aloha models 30-60 N·m of dry friction per arm joint, which a plain P servo can only
+            # overcome with an error of friction/kp (0.06 rad on the waist, more than 1 rad on the
+            # wrist): a real servo's integral term removes that dead band, so the model leaves it out.
+            m.dof_frictionloss[dofs] = 0.0
+            for k, act in enumerate(self.arm_act[a]):
+                kp = max(float(m.actuator_gainprm[act, 0]), inertia[k] * SERVO_OMEGA**2)
+                kv = 2.0 * SERVO_DAMPING_RATIO * np.sqrt(kp * inertia[k])
+                m.actuator_gainprm[act, 0] = kp
+                m.actuator_biasprm[act, 1] = -kp
+                m.actuator_biasprm[act, 2] = -kv
+                self.lead[a][k] = kv / kp
 
     def close(self) -> None:
         if self.renderer is not None:
@@ -142,7 +184,7 @@ class BimanualEmbodiment:
 
     def __init__(self, render: bool = True, ik_iterations: int = IK_ITERATIONS) -> None:
         if isinstance(ik_iterations, bool) or not isinstance(ik_iterations, int) or ik_iterations < 1:
-            raise ValueError(f"ik_iterations={ik_iterations!r} is not valid; use an integer >= 1 (default 3)")
+            raise ValueError(f"ik_iterations={ik_iterations!r} is not valid; use an integer >= 1 (default 20)")
         self._render_enabled = bool(render)
         self._ik_iterations = ik_iterations
         self._scene: _Scene | None = None
@@ -150,6 +192,7 @@ class BimanualEmbodiment:
         self._layout: Layout | None = None
         self._step = 0
         self._grippers = {a: 1.0 for a in scene.ARMS}
+        self._joint_goal = {a: HOME_Q.copy() for a in scene.ARMS}
         self._predicates: list = []
         self._reached: list[int] = []  # stage indices, in the order they were first reached
         self._reached_step: dict[int, int] = {}
@@ -202,11 +245,23 @@ class BimanualEmbodiment:
 
     def apply(self, joint_targets: Mapping[str, np.ndarray], grippers: Mapping[str, float]) -> None:
         sc = self._require_scene()
-        for arm, q in joint_targets.items():
-            sc.data.ctrl[sc.arm_act[arm]] = np.asarray(q, float)
         for arm, g in grippers.items():
             self._set_gripper(sc, arm, float(g))
-        mujoco.mj_step(sc.model, sc.data, nstep=SUBSTEPS)
+        ramps = []
+        for arm, q in joint_targets.items():
+            goal = np.asarray(q, float)
+            start = self._joint_goal[arm]
+            lead = sc.lead[arm] * (goal - start) * (CONTROL_HZ)
+            ramps.append((sc.arm_act[arm], start, goal - start, lead))
+            self._joint_goal[arm] = goal.copy()
+        data, model = sc.data, sc.model
+        for i in range(1, SUBSTEPS + 1):
+            f = i / SUBSTEPS
+            for act, start, delta, lead in ramps:
+                data.ctrl[act] = start + f * delta + lead
+            mujoco.mj_step(model, data)
+        for act, start, delta, lead in ramps:
+            data.ctrl[act] = start + delta  # at rest on the target until the next step
         self._step += 1
         self._update_progress()
 
@@ -317,6 +372,7 @@ class BimanualEmbodiment:
         for a in scene.ARMS:
             sc.data.qpos[sc.qadr[a]] = HOME_Q
             sc.data.ctrl[sc.arm_act[a]] = HOME_Q
+            self._joint_goal[a] = HOME_Q.copy()
             lq, rq = sc.finger_qadr[a]
             sc.data.qpos[lq], sc.data.qpos[rq] = scene.FINGER_RANGE[1], -scene.FINGER_RANGE[1]
             self._set_gripper(sc, a, 1.0)

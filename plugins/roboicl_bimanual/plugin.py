@@ -15,7 +15,7 @@ from .tasks import TASKS
 #: Options ``conf/embodiment/bimanual.yaml`` (or ``embodiment.<key>=...``) may set.
 OPTIONS = {
     "render": "render camera images at decision points (false: state-only observations)",
-    "ik_iterations": "damped-least-squares iterations per control step (default 3)",
+    "ik_iterations": "most damped-least-squares iterations per control step (default 20; stops at the tolerance)",
 }
 
 

@@ -1,9 +1,9 @@
 """The robosuite 1.5.2 Franka Panda as a RoboICL embodiment.
 
-Control: robosuite's absolute JOINT_POSITION controller (torque = M·(kp·e − kd·q̇) + bias) at 25 Hz
-(20 physics substeps of 2 ms), fed by our damped-least-squares IK on the grip point. Measured on a
-2 cm + 0.1 rad step, the position error after 1/2/3 steps is 13.6/6.2/2.5 mm at kp=1000 against
-17.0/12.0/7.8 mm at robosuite's usual kp=300, so kp=1000 is the default.
+Control: robosuite's absolute JOINT_POSITION controller at 25 Hz (20 physics substeps of 2 ms) with
+a ramped set-point and velocity feed-forward (``controller.py``), fed by our damped-least-squares IK
+on the grip point. At the published bounds the mean EE tracking residual is 2-8 mm against 9-11 mm
+for robosuite's stock controller (benchmarks/bench_bounds.py).
 
 One robosuite environment is alive at a time (the current task's); episodes of that task reuse it
 with soft resets (robosuite's part takes about 2 ms; settling and the two step-0 renders
@@ -32,6 +32,7 @@ from roboicl_core.types import (
     TaskSpec,
 )
 
+from . import controller
 from . import scene as sc
 from .stages import StageTracker
 from .tasks import TASK_SPECS, FrankaTask, franka_task
@@ -54,6 +55,13 @@ DESCRIPTION = (
     "and the workspace. Gripper 1 = open, 0 = closed."
 )
 
+#: Per-step bounds this arm executes from its start posture with rows reversing direction between
+#: calls (benchmarks/bench_bounds.py): robosuite's Panda is torque-limited (80 / 12 N·m with its
+#: rotor armature) to about the real arm's joint accelerations, and rotation about world x costs the
+#: forearm-roll joint 2.6 rad per rad at home, so 0.03 m / 0.15 rad would outrun the 0.15 rad guard.
+MAX_TRANSLATION_M = 0.01
+MAX_ROTATION_RAD = 0.015
+
 WORKSPACE_LOW = (-0.45, -0.55, 0.80)
 WORKSPACE_HIGH = (0.45, 0.55, 1.45)
 
@@ -68,6 +76,8 @@ def franka_spec(width: int = 640, height: int = 480) -> EmbodimentSpec:
             CameraSpec(sc.THIRD_PERSON_CAMERA, width, height, role="third-person"),
         ),
         control_hz=CONTROL_HZ,
+        max_translation_m=MAX_TRANSLATION_M,
+        max_rotation_rad=MAX_ROTATION_RAD,
         head_camera=sc.THIRD_PERSON_CAMERA,
         workspace_low=WORKSPACE_LOW,
         workspace_high=WORKSPACE_HIGH,
@@ -88,7 +98,7 @@ class FrankaEmbodiment:
         height: int = 480,
         kp: float = 1000.0,
         damping_ratio: float = 1.0,
-        ik_iterations: int = 3,
+        ik_iterations: int = 20,
         settle_steps: int = SETTLE_STEPS,
         **unknown: Any,
     ) -> None:
@@ -200,6 +210,7 @@ class FrankaEmbodiment:
         # robosuite's samplers and robot noise hold references to env.rng: reseed it in place.
         env.rng.bit_generator.state = np.random.default_rng(layout_seed(layout, seed)).bit_generator.state
         env.reset()
+        controller.install(env, CONTROL_HZ)  # robosuite rebuilt its controllers
         self.layout, self.seed = int(layout), int(seed)
         self._gripper_cmd = 1.0
         hold = self.joint_state()[ARM]

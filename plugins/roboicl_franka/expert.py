@@ -31,11 +31,11 @@ from . import stages as st
 OPEN, CLOSED = 1.0, 0.0
 
 FAST_M = 0.015
-"""Per-step translation in free space (0.375 m/s at 25 Hz); half the spec's 0.03 m bound."""
+"""Per-step translation in free space (0.375 m/s at 25 Hz), capped at the embodiment's bound."""
 SLOW_M = 0.008
 """Per-step translation near contact (grasping, placing)."""
 TURN_RAD = 0.05
-"""Per-step rotation: a third of the 0.15 rad bound, so the wrist lag stays inside the continuity guard."""
+"""Per-step rotation, capped at the embodiment's published rotation bound."""
 MAX_JOINT_STEP_RAD = 0.05
 """Per-step joint motion the expert plans at most (the tracking lag adds about as much again)."""
 GRASP_STEPS = 8
@@ -198,8 +198,10 @@ class ScriptedExpert:
         phase = self.phases[self.index]
         goal, gripper = phase.goal(self)
         chain = self.emb.chain
+        spec = self.emb.spec  # the published bounds are the executable ones: never plan past them
         return step_rows(
-            self.pose, goal, gripper, int(horizon), phase.speed_m, TURN_RAD,
+            self.pose, goal, gripper, int(horizon), min(phase.speed_m, spec.max_translation_m),
+            min(TURN_RAD, spec.max_rotation_rad),
             joints=lambda pose, q: chain.solve(pose, q, iterations=3).q,
             q_start=self.emb.joint_state()["arm"], max_joint_rad=MAX_JOINT_STEP_RAD,
         )
