@@ -5,3 +5,4 @@ noise_m: 0.0            # std of Gaussian translation noise added to each row (m
 drift_m: 0.0            # constant per-step translation bias (metres)
 latency_s: 0.0          # simulated thinking time per call (sleep)
 seed: 0
+attentive: null         # read receipts and correct as the instructions say (null: on when noise_m > 0)

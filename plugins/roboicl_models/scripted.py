@@ -4,6 +4,13 @@ It is the offline default so that ``python -m roboicl_core`` runs on a fresh mac
 Its replies go through the same parsing, validation, execution and receipts as a real model's; its
 results are labelled privileged because the expert reads simulator state a VLM never sees.
 Optional noise, drift and latency emulate an imperfect, slow policy for memory and gate studies.
+
+With ``attentive`` (on by default when ``noise_m > 0``) it also uses the feedback channel a VLM has,
+exactly as the instructions tell a model to: it reads the receipt of its previous call from the
+request and, after a continuity refusal, scales its rows to the receipt's
+``largest_admissible_scale`` (recovering by x1.5 per clean call); after a workspace or reach refusal
+it keeps every accumulated target inside the workspace box the instructions state. Its targets still
+come from privileged state; only the corrections come through the receipts.
 """
 
 from __future__ import annotations
@@ -15,7 +22,13 @@ import numpy as np
 
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
+from roboicl_core.grammar import ToolResult
 from roboicl_core.types import ActCall, ModelReply, Usage
+
+#: Margin kept inside the stated workspace box once a workspace refusal was read (metres).
+WORKSPACE_MARGIN_M = 0.005
+#: Smallest row scale an attentive model falls back to.
+MIN_SCALE = 0.1
 
 
 class ScriptedModel:
@@ -23,9 +36,12 @@ class ScriptedModel:
     privileged = True
 
     def __init__(self, noise_m: float = 0.0, drift_m: float = 0.0, latency_s: float = 0.0,
-                 seed: int = 0, **_: object) -> None:
+                 seed: int = 0, attentive: bool | None = None, **_: object) -> None:
         if noise_m < 0 or drift_m < 0 or latency_s < 0:
             raise ValueError("model.noise_m, model.drift_m and model.latency_s must be >= 0")
+        if attentive is not None and not isinstance(attentive, bool):
+            raise ValueError(f"model.attentive={attentive!r}; use true, false or null (on when noise_m > 0)")
+        self.attentive = bool(noise_m > 0) if attentive is None else attentive
         self.noise_m = float(noise_m)
         self.drift_m = float(drift_m)
         self.latency_s = float(latency_s)
@@ -49,6 +65,10 @@ class ScriptedModel:
         d = self._rng.normal(size=3)
         self._drift_dir = d / np.linalg.norm(d)
         self._calls = 0
+        self._scale = 1.0
+        self._keep_inside = False
+        self._last_call_id: str | None = None
+        self.corrections = {"scaled": 0, "kept_inside": 0}
 
     def _perturb(self, rows: np.ndarray) -> np.ndarray:
         spec = self._info.spec
@@ -65,6 +85,72 @@ class ScriptedModel:
             rows[:, sl.start : sl.start + 3] = t * scale
         return rows
 
+    # ---------------------------------------------------------------------------------------------
+    # Reading receipts (the same channel a VLM has)
+    # ---------------------------------------------------------------------------------------------
+
+    def _previous_receipt(self, request) -> dict | None:
+        if self._last_call_id is None:
+            return None
+        for message in reversed(getattr(request, "messages", ())):
+            if isinstance(message, ToolResult) and message.call_id == self._last_call_id:
+                try:
+                    doc = json.loads(message.output)
+                except ValueError:
+                    return None
+                return doc if isinstance(doc, dict) else None
+        return None
+
+    def _read(self, receipt: dict | None) -> None:
+        if receipt is None:
+            return
+        events = receipt.get("controller_events") or []
+        kinds = {e.get("type") for e in events if isinstance(e, dict)}
+        if "action_rejected_ik_continuity" in kinds:
+            scales = [v.get("largest_admissible_scale") for e in events if isinstance(e, dict)
+                      for v in e.get("violations") or [] if isinstance(v, dict)]
+            scales = [float(x) for x in scales if isinstance(x, (int, float))]
+            factor = min(scales) if scales else 0.5
+            # 0 means even holding still jumped: the arm lags, so move gently while it catches up.
+            self._scale = max(MIN_SCALE, 0.9 * factor * self._scale if factor > 0 else 0.5 * self._scale)
+            self.corrections["scaled"] += 1
+        elif receipt.get("executed_steps", 0) and not events:
+            self._scale = min(1.0, self._scale * 1.5)
+        if kinds & {"action_rejected_workspace", "action_rejected_unreachable"}:
+            self._keep_inside = True
+
+    def _inside(self, rows: np.ndarray) -> np.ndarray:
+        """Rows whose accumulated targets stay inside the stated box (clipping keeps each row's norm)."""
+        spec = self._info.spec
+        if spec.workspace_low is None and spec.workspace_high is None:
+            return rows
+        lo = np.full(3, -np.inf) if spec.workspace_low is None else np.asarray(spec.workspace_low, float)
+        hi = np.full(3, np.inf) if spec.workspace_high is None else np.asarray(spec.workspace_high, float)
+        lo, hi = lo + WORKSPACE_MARGIN_M, hi - WORKSPACE_MARGIN_M
+        state = self._info.embodiment.observe(render=False).state
+        rows = np.array(rows, dtype=float)
+        for i, arm in enumerate(spec.arms):
+            sl = spec.arm_slice(i)
+            start = np.asarray(state.arms[arm.name].ee_pose[:3], float)
+            path = start + np.cumsum(rows[:, sl.start : sl.start + 3], axis=0)
+            clipped = np.clip(path, lo, hi)
+            previous = np.vstack([np.clip(start, lo, hi)[None], clipped[:-1]])
+            rows[:, sl.start : sl.start + 3] = clipped - previous
+        return rows
+
+    def _attend(self, rows: np.ndarray) -> np.ndarray:
+        spec = self._info.spec
+        rows = np.array(rows, dtype=float)
+        if self._scale < 1.0:
+            for i in range(len(spec.arms)):
+                sl = spec.arm_slice(i)
+                rows[:, sl.start : sl.start + 6] *= self._scale
+        if self._keep_inside:
+            inside = self._inside(rows)
+            self.corrections["kept_inside"] += int(not np.allclose(inside, rows))
+            rows = inside
+        return rows
+
     def propose(self, request) -> ModelReply:
         if self._info is None:
             raise RuntimeError("start_episode() must be called before propose()")
@@ -72,6 +158,9 @@ class ScriptedModel:
         if self.latency_s:
             time.sleep(self.latency_s)
         rows = self._perturb(self._expert.plan(self._info.horizon))
+        if self.attentive:
+            self._read(self._previous_receipt(request))
+            rows = self._attend(rows)
         note = str(getattr(self._expert, "note", "") or "scripted expert plan")[:400]
         arguments = json.dumps(
             {"actions": np.round(rows, 6).tolist(), "execution_note": note}, separators=(",", ":")
@@ -90,6 +179,7 @@ class ScriptedModel:
         )
         self._calls += 1
         call = ActCall(call_id=f"call_{self._info.episode_id or 'ep'}_{self._calls}", arguments=arguments)
+        self._last_call_id = call.call_id
         return ModelReply(call=call, usage=usage, raw={"privileged": True, "arguments": arguments})
 
 
