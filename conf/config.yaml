@@ -9,6 +9,7 @@ defaults:
   - gate: none
   - context: null       # a (J, B) allocation preset, e.g. context=j12_b12
   - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
+  - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any
 
 command: run            # run | record  (set by `python -m roboicl_core record ...`)
 
@@ -27,6 +28,17 @@ image_cap: 50           # images per request; a configuration that cannot fit is
 max_corrections: 2      # extra model calls from one observation after a rejection
 episodes: 3             # `record`: demonstrations to record
 step_limit: null        # override the task's step limit T
+
+# Spending limits; null is unlimited. Episode limits are checked before each model call (an episode
+# that reaches one ends with its score as it stands, ended_by: budget); the run limit between episodes
+# (the run stops after the current one; rerun the same command with a higher limit to continue).
+# model=litellm sets finite defaults (conf/budget/litellm.yaml). Never part of the resume fingerprint.
+budget:
+  max_calls: null                 # model calls per episode
+  max_input_tokens: null          # input tokens per episode (cached included)
+  max_cost_usd: null              # USD per episode (litellm's price map; unknown prices count 0)
+  run_max_cost_usd: null          # USD per run directory, finished episodes included
+  max_consecutive_refusals: 12    # calls in a row that move nothing (12 = four safety holds at max_corrections=2)
 
 demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
 run_dir: ${hydra:runtime.output_dir}
@@ -47,7 +59,10 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [model.api_key]   # a key on the command line must not name the run directory
+        # A key on the command line must not name the run directory, and a budget must not either:
+        # raising one and rerunning the same command resumes the same run directory.
+        exclude_keys: [model.api_key, budget.max_calls, budget.max_input_tokens, budget.max_cost_usd,
+                       budget.run_max_cost_usd, budget.max_consecutive_refusals]
   callbacks:
     gather_results:
       _target_: roboicl_core.hydra_callbacks.GatherResults

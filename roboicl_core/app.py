@@ -22,6 +22,18 @@ class UserError(SystemExit):
         super().__init__(2)
 
 
+#: Exit status of a run that stopped at ``budget.run_max_cost_usd`` (incomplete, resumable).
+BUDGET_EXIT = 3
+
+
+class BudgetStop(SystemExit):
+    """Exit with status 3 and one line saying how to continue: the run is incomplete, not broken."""
+
+    def __init__(self, message: str) -> None:
+        print(f"roboicl: {message}", file=sys.stderr)
+        super().__init__(BUDGET_EXIT)
+
+
 def check_before_start(settings: RunSettings) -> None:
     """Everything that can be refused from the config alone, before a simulator or model starts."""
     from .horizon import resolve_horizon
@@ -72,6 +84,7 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
     from .evaluate import run_suite
     from .report import console_summary, write_reports
 
+    from .budget import RunBudgetReached
     from .contracts import ModelUnavailableError
 
     try:
@@ -80,6 +93,11 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
         from .artifacts import redact_text
 
         raise UserError(f"the run stopped: {redact_text(str(exc))} (run directory: {settings.run_dir})") from None
+    except RunBudgetReached as stop:
+        write_reports(settings.run_dir)
+        if stop.rows:
+            print(console_summary(stop.rows))
+        raise BudgetStop(stop.line()) from None
     summary = write_reports(settings.run_dir)
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol, Sequence
 
+from .budget import Budget
 from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
 from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
 from .gates import NoGate
@@ -78,6 +79,12 @@ class EpisodeSettings:
     """Rows predicted per act call (``None``: H); H run per segment, a gate may approve more."""
     max_reused_segments: int | None = None
     """Most gate-approved segments per plan (``None``: as many as the plan holds)."""
+    budget: Budget = field(default_factory=Budget)
+    """Per-episode limits (calls, input tokens, cost, consecutive refusals); unlimited by default."""
+
+
+#: How an episode can end (``EpisodeResult.ended_by``).
+ENDED_BY = ("success", "step_limit", "budget", "refusals")
 
 
 @dataclass
@@ -115,6 +122,10 @@ class EpisodeResult:
     """Wall time spent inside ``gate.judge`` (the gate-call overhead)."""
     gate_usage: Usage = field(default_factory=Usage)
     """Tokens and latency of a model-backed gate (from ``GateJudgment.usage``)."""
+    ended_by: str = "step_limit"
+    """``success``, ``step_limit``, ``budget`` (a per-episode budget) or ``refusals``."""
+    budget_limit: str | None = None
+    """The knob that ended the episode (``budget.max_calls``, ...); ``None`` unless a budget did."""
 
 
 #: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).
@@ -308,6 +319,10 @@ def run_episode(
     reused_total = gate_calls = gate_approvals = 0
     gate_seconds = 0.0
     gate_usage = Usage()
+    budget = settings.budget
+    refusals = 0  # consecutive model calls that moved nothing (safety holds do not reset it)
+    ended_by: str | None = None
+    budget_limit: str | None = None
 
     def reusable(seg: ExecutionResult) -> bool:
         """A segment after which the gate may be asked: full, event-free, episode not over."""
@@ -404,6 +419,13 @@ def run_episode(
         obs = new_obs
 
     while obs.step < step_limit and not progress.success:
+        spent = Usage()
+        spent += usage
+        spent += gate_usage
+        budget_limit = budget.episode_limit(calls, spent)
+        if budget_limit is not None:  # before the call: nothing more is spent
+            ended_by = "budget"
+            break
         request = builder.build(interactions, obs, tail)
         built_on = obs
         if prefix_check is not None and prev_request is not None:
@@ -462,9 +484,10 @@ def run_episode(
                     rejected += 1
 
         if executed:
-            tail, pending, corrections = [], [], 0
+            tail, pending, corrections, refusals = [], [], 0, 0
             continue
         corrections += 1
+        refusals += 1
         if corrections > settings.max_corrections:
             reason = (
                 f"{corrections} consecutive proposals from observation step {obs.step} executed no "
@@ -478,8 +501,13 @@ def run_episode(
             should_stop(obs.step)
             holds += 1
             tail, pending, corrections = [], [], 0
+        if budget.max_consecutive_refusals is not None and refusals >= budget.max_consecutive_refusals:
+            ended_by, budget_limit = "refusals", "budget.max_consecutive_refusals"
+            break
 
     progress = embodiment.progress()
+    if ended_by is None:
+        ended_by = "success" if progress.success else "step_limit"
     return EpisodeResult(
         task=task.name,
         category=task.category,
@@ -508,4 +536,6 @@ def run_episode(
         gate_approvals=gate_approvals,
         gate_seconds=gate_seconds,
         gate_usage=gate_usage,
+        ended_by=ended_by,
+        budget_limit=budget_limit,
     )

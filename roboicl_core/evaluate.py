@@ -3,18 +3,25 @@
 Each finished episode is appended to ``results.jsonl`` (one fsynced line) before the next starts,
 so an interrupted run loses at most the episode in flight; rerunning the same command in the same
 run directory skips every episode already recorded with the same settings fingerprint.
+
+``budget.run_max_cost_usd`` is checked before the first episode and after each one: once the run
+directory's finished episodes (of the current fingerprint) have spent it, the suite stops with
+:class:`~roboicl_core.budget.RunBudgetReached`. Budgets are not in the fingerprint, so a rerun with a
+higher budget resumes.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
 from . import plugins
 from .artifacts import EpisodeArtifacts, append_jsonl, atomic_write_json, provenance, read_jsonl
+from .budget import RunBudgetReached, run_cost
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, EpisodeSettings, run_episode
 from .horizon import resolve_horizon
@@ -23,9 +30,15 @@ from .types import TaskSpec
 
 RESULTS_JSONL = "results.jsonl"
 
+log = logging.getLogger("roboicl")
+
 
 def fingerprint(settings: RunSettings) -> str:
-    """Hash of every setting that changes what an episode does (not where it is written)."""
+    """Hash of every setting that changes what an episode does (not where it is written).
+
+    Budgets (``settings.budget``) are left out on purpose: raising one must resume the run, not
+    start it over.
+    """
     keys = {
         "embodiment": settings.embodiment, "embodiment_options": settings.embodiment_options,
         "model": settings.model, "model_options": settings.model_options,
@@ -76,6 +89,8 @@ def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
         "executed_chunks": result.executed_chunks,
         "rejected_calls": result.rejected_calls,
         "safety_holds": result.safety_holds,
+        "ended_by": result.ended_by,
+        "budget_limit": result.budget_limit,
         "tokens_in": usage.input_tokens,
         "tokens_cached": usage.cached_input_tokens,
         "tokens_cache_write": usage.cache_write_tokens,
@@ -84,6 +99,7 @@ def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
         "tokens_estimated": usage.estimated,
         "cache_hit_rate": usage.cache_hit_rate,
         "cost_usd": usage.cost_usd,
+        "gate_cost_usd": result.gate_usage.cost_usd,
         "failed_attempts": usage.failed_attempts,
         "api_seconds": round(usage.latency_s, 4),
         "wall_seconds": round(result.wall_seconds, 3),
@@ -173,13 +189,22 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
         for layout in settings.layouts
         if episode_key(task.name, layout, settings.shots, settings.seed) not in done
     ]
+    cap = settings.budget.run_max_cost_usd
+
+    def check_run_budget(left: int) -> None:
+        spent = run_cost(rows)
+        if cap is not None and left and spent >= cap:
+            raise RunBudgetReached(spent, cap, left, list(rows), str(run_dir))
+
+    check_run_budget(len(todo))  # a resumed run that already spent its budget starts nothing
+    unpriced_warned = False
     bar = tqdm(total=len(settings.tasks) * len(settings.layouts), initial=len(done),
                desc="episodes", unit="ep", disable=not progress)
     embodiment = None
     cache = ImageCache()
     trains: dict[str, Any] = {}
     try:
-        for task, layout in todo:
+        for n, (task, layout) in enumerate(todo, start=1):
             step_limit = settings.step_limit_for(task)
             horizon = resolve_horizon(settings.horizon, step_limit)
             if task.name not in trains:
@@ -203,7 +228,8 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
                                     step_limit=settings.step_limit, image_cap=settings.image_cap,
                                     max_corrections=settings.max_corrections,
                                     plan_rows=settings.plan_rows,
-                                    max_reused_segments=settings.max_reused_segments),
+                                    max_reused_segments=settings.max_reused_segments,
+                                    budget=settings.budget),
                     train=trains[task.name], image_cache=cache, recorder=recorder,
                     before_act=before_act, episode_id=key, prefix_check=prefix_is_stable, gate=gate,
                 )
@@ -216,6 +242,13 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
             bar.update(1)
             mean = sum(r["score"] for r in rows) / len(rows)
             bar.set_postfix(mean_score=f"{mean:.1f}")
+            if (settings.budget.limits_cost and not unpriced_warned and row["model_calls"]
+                    and row["cost_usd"] is None):
+                unpriced_warned = True
+                log.warning("roboicl: the model reported no price (litellm's price map does not know it), "
+                            "so budget.max_cost_usd and budget.run_max_cost_usd count nothing for it; "
+                            "budget.max_calls and budget.max_input_tokens still apply.")
+            check_run_budget(len(todo) - n)
     finally:
         bar.close()
         if embodiment is not None:

@@ -20,6 +20,7 @@ from .types import TASK_CATEGORIES
 CSV_COLUMNS = [
     "task", "category", "layout", "seed", "shots", "blocks_per_demo", "memory_slots", "memory",
     "gate", "model", "privileged", "score", "success", "steps", "step_limit", "horizon",
+    "ended_by", "budget_limit",
     "model_calls", "executed_chunks", "rejected_calls", "safety_holds", "tokens_in", "tokens_cached",
     "tokens_out", "tokens_estimated", "cache_hit_rate", "cost_usd", "api_seconds", "wall_seconds",
     "max_images_per_request", "prefix_checks", "prefix_breaks", "stages",
@@ -29,6 +30,22 @@ CSV_COLUMNS = [
 def _mean(values: Iterable[float]) -> float | None:
     values = [v for v in values if v is not None]
     return sum(values) / len(values) if values else None
+
+
+def ended_by(row: dict[str, Any]) -> str:
+    """How an episode ended, with the budget knob when one did: ``budget (budget.max_calls)``.
+
+    Rows from before ``ended_by`` existed read ``success`` or ``step_limit`` from their outcome.
+    """
+    how = row.get("ended_by") or ("success" if row.get("success") else "step_limit")
+    return f"{how} ({row['budget_limit']})" if how == "budget" and row.get("budget_limit") else how
+
+
+def ended_by_counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
+    counts: dict[str, int] = defaultdict(int)
+    for r in rows:
+        counts[ended_by(r)] += 1
+    return dict(sorted(counts.items()))
 
 
 def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -73,10 +90,12 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "api_seconds": sum(r["api_seconds"] for r in rows),
             "wall_seconds": sum(r["wall_seconds"] for r in rows),
             "cost_usd": sum(r["cost_usd"] for r in rows if r.get("cost_usd") is not None) or None,
+            "gate_cost_usd": sum(r["gate_cost_usd"] for r in rows if r.get("gate_cost_usd") is not None) or None,
             "prefix_checks": sum(r.get("prefix_checks", 0) for r in rows),
             "prefix_breaks": sum(r.get("prefix_breaks", 0) for r in rows),
         },
         "privileged": any(r.get("privileged") for r in rows),
+        "ended_by": ended_by_counts(rows),
     }
 
 
@@ -124,12 +143,12 @@ def _f(x: Any, digits: int = 1) -> str:
 
 
 def episode_table(rows: Sequence[dict[str, Any]]) -> str:
-    head = "| task | layout | score | success | steps | calls | tokens in (cached) | wall s |\n"
-    head += "|---|---:|---:|:---:|---:|---:|---:|---:|\n"
+    head = "| task | layout | score | success | ended by | steps | calls | tokens in (cached) | cost USD | wall s |\n"
+    head += "|---|---:|---:|:---:|---|---:|---:|---:|---:|---:|\n"
     lines = [
         f"| {r['task']} | {r['layout']} | {_f(float(r['score']))} | {'yes' if r['success'] else 'no'} | "
-        f"{r['steps']} | {r['model_calls']} | {r['tokens_in']} ({r['tokens_cached']}) | "
-        f"{_f(r['wall_seconds'])} |"
+        f"{ended_by(r)} | {r['steps']} | {r['model_calls']} | {r['tokens_in']} ({r['tokens_cached']}) | "
+        f"{_f(r.get('cost_usd'), 4)} | {_f(r['wall_seconds'])} |"
         for r in sorted(rows, key=lambda r: (r["task"], r["layout"]))
     ]
     return head + "\n".join(lines) + "\n"
@@ -149,6 +168,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "RoboICL run")
         out.write("**Privileged:** the scripted model reads simulator state a VLM never sees; its "
                   "scores measure the harness, not a policy.\n\n")
     out.write(f"**Overall (unweighted mean of task means): {_f(s['overall'])}**\n\n")
+    out.write("Episodes ended by: " + ", ".join(f"{k} {v}" for k, v in s["ended_by"].items()) + ".\n\n")
     out.write("| task | category | episodes | mean score | success rate | mean calls | mean steps |\n")
     out.write("|---|---|---:|---:|---:|---:|---:|\n")
     for name, t in s["tasks"].items():
@@ -278,9 +298,11 @@ def console_summary(rows: Sequence[dict[str, Any]]) -> str:
     for name, t in s["tasks"].items():
         lines.append(f"task mean {name}: {_f(t['mean_score'])} (success rate {_f(t['success_rate'], 2)})")
     lines.append(f"Overall (mean of task means): {_f(s['overall'])}")
+    lines.append("ended by: " + ", ".join(f"{k} {v}" for k, v in s["ended_by"].items()))
     est = " (estimated)" if s["resources"]["tokens_estimated"] else ""
+    cost = s["resources"]["cost_usd"]
     lines.append(f"model calls {s['resources']['model_calls']}, tokens in {s['resources']['tokens_in']}{est}, "
-                 f"wall {s['resources']['wall_seconds']:.1f} s")
+                 f"wall {s['resources']['wall_seconds']:.1f} s" + (f", cost ${cost:.4f}" if cost else ""))
     if s["privileged"]:
         lines.append("note: model=scripted is privileged (reads simulator state); it tests the harness.")
     return "\n".join(lines)

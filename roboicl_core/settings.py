@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .budget import KNOBS as BUDGET_KNOBS, Budget
 from .horizon import resolve_horizon
 from .plugins import Registry, UnknownPluginError
 from .types import TaskSpec
@@ -52,6 +53,8 @@ class RunSettings:
     """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
     max_reused_segments: int | None = None
     """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
+    budget: Budget = field(default_factory=Budget)
+    """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
@@ -83,6 +86,30 @@ def _int(cfg: Mapping[str, Any], key: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{key}={value!r} is not valid; set {key} to an integer >= {minimum}.")
     return value
+
+
+def _budget(node: Any) -> Budget:
+    """``budget.*``: counts are integers >= 1, dollars numbers > 0, ``null`` unlimited."""
+    if node is None:
+        return Budget()
+    if not isinstance(node, Mapping):
+        raise ConfigError(f"budget={node!r} is not valid; set budget.<knob>=... ({', '.join(BUDGET_KNOBS)}).")
+    unknown = sorted(set(node) - set(BUDGET_KNOBS))
+    if unknown:
+        raise ConfigError(f"unknown budget knob(s) {', '.join(unknown)}; known: {', '.join(BUDGET_KNOBS)}.")
+    values: dict[str, Any] = {}
+    for key in BUDGET_KNOBS:
+        value = node.get(key)
+        if value is None:
+            continue
+        if key.endswith("_usd"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ConfigError(f"budget.{key}={value!r} is not valid; use null (unlimited) or dollars > 0.")
+            value = float(value)
+        elif isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"budget.{key}={value!r} is not valid; use null (unlimited) or an integer >= 1.")
+        values[key] = value
+    return Budget(**values)
 
 
 def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
@@ -192,7 +219,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments",
+        "max_reused_segments", "budget",
     }
     return RunSettings(
         command=command,
@@ -221,6 +248,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         extra={k: v for k, v in cfg.items() if k not in known},
         plan_rows=plan_rows,
         max_reused_segments=max_reused,
+        budget=_budget(cfg.get("budget")),
     )
 
 
