@@ -105,6 +105,13 @@ def build_spec(objects: Sequence[ObjectDef]) -> mujoco.MjSpec:
         cam.quat = look_at_quat(WRIST_CAMERA["pos"], WRIST_CAMERA["target"], (0, 0, 1))
         cam.fovy = WRIST_CAMERA["fovy"]
 
+    # Servo arms hold their own weight (a real servo's integral term does): without this the
+    # position servos sag under gravity by torque/kp, which near full reach is a tenth of a radian
+    # on the elbow and puts the next IK target outside the continuity guard.
+    for body in spec.bodies:
+        if any(body.name.startswith(f"{arm_prefix(arm)}/") for arm in ARMS):
+            body.gravcomp = 1.0
+
     for obj in objects:
         _add_object(spec, obj)
     return spec
