@@ -15,11 +15,11 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 from .budget import Budget
 from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
-from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
+from .execution import ExecutionResult, Executor, is_utf8_text, parse_act, refusal_summary
 from .gates import NoGate
 from .grammar import command_json, ledger_sha256
 from .horizon import resolve_horizon
@@ -198,7 +198,17 @@ def _no_call_notice(step: int, reason: str) -> str:
     )
 
 
-def _safety_hold_notice(start: int, reason: str) -> str:
+def _notice_json(text: str) -> Mapping[str, Any]:
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {"error": "notice", "detail": text}
+    return doc if isinstance(doc, dict) else {"error": "notice", "detail": text}
+
+
+def _safety_hold_notice(start: int, reason: str, refused: Sequence[Mapping[str, Any]] = ()) -> str:
+    """The hold's receipt: the arm is holding, and in one line why each refused plan failed."""
+    why = "; ".join(f"call {i + 1}: {refusal_summary(r)}" for i, r in enumerate(refused))
     return json.dumps(
         {
             "type": "local_safety_hold_result",
@@ -207,8 +217,10 @@ def _safety_hold_notice(start: int, reason: str) -> str:
             "arm_targets": "copied from the latest observed joint state",
             "gripper_targets": "copied from the latest observed commanded state",
             "reason": reason,
-            "recovery": "The rejected proposal was not executed. Replan from the observation below "
-            "with smaller increments.",
+            "summary": f"The arm is holding still for one step after {len(refused) or 'repeated'} refused "
+            f"proposals from step {start}" + (f": {why}." if why else "."),
+            "recovery": "The rejected proposals were not executed. Replan from the observation below "
+            "with smaller increments, inside the stated bounds and workspace.",
         }
     )
 
@@ -494,7 +506,8 @@ def run_episode(
                 f"motion; the limit is {settings.max_corrections} corrections."
             )
             hold_result = executor.safety_hold(obs)
-            notice = _safety_hold_notice(obs.step, reason)
+            refused = [t.receipt if isinstance(t, Exchange) else _notice_json(t) for t in tail]
+            notice = _safety_hold_notice(obs.step, reason, refused)
             rec.receipt(index, json.loads(notice), "safety_hold")
             commit(hold_result, pending, "local safety hold", 1, hold=True,
                    notices=(*[t for t in tail if isinstance(t, str)], notice))

@@ -24,8 +24,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from .grammar import command_json, ledger_sha256, row_layout  # one implementation for TRAIN and LIVE
-from .geometry import accumulate_pose, orientation_error, wrap_angle
+from .grammar import command_json, ledger_sha256, row_layout, tracking_json  # one implementation for TRAIN and LIVE
+from .geometry import accumulate_pose, wrap_angle
 from .types import (
     ARM_ACTION_WIDTH,
     ActionChunk,
@@ -244,21 +244,15 @@ def tracking_residual(
 ) -> dict[str, dict[str, float]]:
     """Per arm: distance and rotation angle between the commanded and the observed EE pose.
 
-    Gripper values are left out because both sides are commands. With ``joint_targets`` each arm
-    also gets ``max_joint_error_rad`` (used for joint-space commands such as the safety hold).
+    The grammar's ``tracking_json`` (one residual for TRAIN and LIVE receipts); with
+    ``joint_targets`` each arm also gets ``max_joint_error_rad`` (used for joint-space commands such
+    as the safety hold).
     """
-    out: dict[str, dict[str, float]] = {}
-    for arm in spec.arms:
-        cmd = np.asarray(commands[arm.name].pose, dtype=float)
-        obs = np.asarray(state.arms[arm.name].ee_pose, dtype=float)
-        entry = {
-            "position_error_m": float(np.linalg.norm(cmd[:3] - obs[:3])),
-            "orientation_error_rad": orientation_error(cmd[3:], obs[3:]),
-        }
-        if joint_targets is not None:
+    out = tracking_json(spec, commands, state)
+    if joint_targets is not None:
+        for arm in spec.arms:
             err = np.asarray(joint_targets[arm.name], float) - np.asarray(state.arms[arm.name].joints, float)
-            entry["max_joint_error_rad"] = float(np.max(np.abs(err))) if err.size else 0.0
-        out[arm.name] = entry
+            out[arm.name]["max_joint_error_rad"] = _r6(np.max(np.abs(err))) if err.size else 0.0
     return out
 
 

@@ -34,6 +34,9 @@ from .types import (
 # Provider-neutral content
 # --------------------------------------------------------------------------------------------------
 
+#: Decimals of every number a model reads (the action rows allow at most six).
+NDIGITS = 6
+
 
 @dataclass(frozen=True)
 class TextPart:
@@ -305,7 +308,8 @@ def notice_message(text: str) -> UserMessage:
 
 
 def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> dict[str, list[float]]:
-    """An absolute command dict as receipts and ledgers show it: float32 values, arm order.
+    """An absolute command dict as receipts and ledgers show it: float32 values rounded to
+    ``NDIGITS`` decimals (the action rows' precision), arm order.
 
     Keys are ``{prefix}ee_pose`` (7) and ``{prefix}ee_joint_state`` (1) per arm. LIVE receipts
     (execution) and synthetic TRAIN receipts (demos) must both build commands through this
@@ -314,8 +318,8 @@ def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> di
     out: dict[str, list[float]] = {}
     for arm in spec.arms:
         cmd = commands[arm.name]
-        out[f"{arm.state_prefix}ee_pose"] = [float(v) for v in np.asarray(cmd.pose, np.float32)]
-        out[f"{arm.state_prefix}ee_joint_state"] = [float(np.float32(cmd.gripper))]
+        out[f"{arm.state_prefix}ee_pose"] = [round(float(v), NDIGITS) for v in np.asarray(cmd.pose, np.float32)]
+        out[f"{arm.state_prefix}ee_joint_state"] = [round(float(np.float32(cmd.gripper)), NDIGITS)]
     return out
 
 
@@ -329,7 +333,8 @@ def tracking_json(
 ) -> dict[str, dict[str, float]]:
     """Per-arm residual of an absolute command against an observed state (grippers excluded).
 
-    Unrounded, like the LIVE receipts' ``latest_tracking``.
+    Rounded to ``NDIGITS`` decimals like every number a model reads: a residual at the 1e-16 level
+    differs between identical runs, and 17 digits cost tokens without telling the model anything.
     """
     out: dict[str, dict[str, float]] = {}
     for arm in spec.arms:
@@ -337,14 +342,15 @@ def tracking_json(
         obs = np.asarray(state.arms[arm.name].ee_pose, dtype=float)
         pose = np.asarray(cmd.pose, dtype=float)
         out[arm.name] = {
-            "position_error_m": float(np.linalg.norm(pose[:3] - obs[:3])),
-            "orientation_error_rad": orientation_error(pose[3:], obs[3:]),
+            "position_error_m": round(float(np.linalg.norm(pose[:3] - obs[:3])), NDIGITS),
+            "orientation_error_rad": round(orientation_error(pose[3:], obs[3:]), NDIGITS),
         }
     return out
 
 
 __all__ = [
     "ACT",
+    "NDIGITS",
     "END_OF_REFERENCE",
     "ImagePart",
     "Message",

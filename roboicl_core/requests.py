@@ -108,8 +108,9 @@ def instructions_text(
         f"of intent and uncertainty (at most {NOTE_MAX_CHARS} characters). You have no access to object "
         f"poses, rewards, task code or scene layouts. The task ({task.name}) is described in the first "
         "user message.",
-        f"The end effector (EE) of {'each arm' if multi else 'the arm'} is its controlled frame ({frames}), "
-        f"not the fingertip or tool centre point. Positions are in the {spec.frame_description}; "
+        f"The end effector (EE) of {'each arm' if multi else 'the arm'} is its controlled frame ({frames}): "
+        "the point whose pose ee_pose reports and whose pose the increments move (the robot description "
+        f"above says where it sits). Positions are in the {spec.frame_description}; "
         f"quaternions are [w, x, y, z].",
         ("Use each arm in its own part of the workspace and never cross the arms. " if multi else "")
         + "Keep configuration continuity and a margin from full extension.",
@@ -184,7 +185,8 @@ def instructions_text(
         rules.append(
             f"The head-camera calibration (`{head}`) is fixed per episode, with separate TRAIN and "
             f"TEST_RUNTIME matrices. K applies to the `{head}` tile{size} before the mosaic offset. "
-            "camera_to_environment T maps camera axes (+X right, +Y up, −Z forward) into the EE frame. "
+            "camera_to_environment T maps camera axes (+X right, +Y up, −Z forward) into the world frame "
+            "(the frame of ee_pose). "
             "Projection of a point p: u = inverse(T)·[p, 1]; v = [u.x, −u.y, −u.z]; h = K·v; "
             f"uv_tile = h.xy / h.z for v.z > 0; uv_mosaic = uv_tile + [{off}, 0]. Pixels use continuous "
             f"top-left coordinates with no pixel-centre correction. This covers `{head}` only."

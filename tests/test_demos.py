@@ -170,15 +170,15 @@ def test_synthetic_receipt_fields_and_ledger(bundle):
     assert r["executed_prediction_indices_inclusive"] == [0, 4] and r["sampled_steps"] == [s, e]
     assert r["controller_events"] is None and r["terminal"] is None and r["success"] is None
     assert r["result_state"] == trajs[0].states[e].to_json(spec)
-    # independent recomputation of the ledger over accumulated absolute float32 targets
+    # independent recomputation of the ledger over accumulated absolute float32 targets, 6 decimals
     poses = {a.name: trajs[0].states[s].arms[a.name].ee_pose for a in spec.arms}
     ledger = []
     for i, row in enumerate(np.array(blk.rows)):
         cmd = {}
         for k, a in enumerate(spec.arms):
             poses[a.name] = accumulate_pose(poses[a.name], row[7 * k : 7 * k + 6])
-            cmd[f"{a.state_prefix}ee_pose"] = [float(v) for v in np.float32(poses[a.name])]
-            cmd[f"{a.state_prefix}ee_joint_state"] = [float(np.float32(row[7 * k + 6]))]
+            cmd[f"{a.state_prefix}ee_pose"] = [round(float(v), 6) for v in np.float32(poses[a.name])]
+            cmd[f"{a.state_prefix}ee_joint_state"] = [round(float(np.float32(row[7 * k + 6])), 6)]
         ledger.append({"step": s + i + 1, "command": cmd})
     assert r["executed_command_ledger_sha256"] == hashlib.sha256(json.dumps(ledger, sort_keys=True).encode()).hexdigest()
     assert r["last_submitted_command"] == ledger[-1]["command"]

@@ -273,13 +273,16 @@ def test_ledger_hash():
     assert ledger_sha256(ledger) == hashlib.sha256(text.encode()).hexdigest()
 
 
-def test_command_json_prefixes_and_float32():
+def test_command_json_prefixes_float32_and_six_decimals():
     spec = DualToy().spec
-    pose = np.array([0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0])
+    pose = np.array([0.1234567891, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0])
     out = command_json(spec, {"left": ArmCommand(pose, 0.3), "right": ArmCommand(pose, 1.0)})
     assert list(out) == ["left_ee_pose", "left_ee_joint_state", "right_ee_pose", "right_ee_joint_state"]
-    assert out["left_ee_pose"][0] == float(np.float32(0.1)) != 0.1
-    assert out["left_ee_joint_state"] == [float(np.float32(0.3))]
+    # The float32 command a robot receives, written with the six decimals of the action rows (not
+    # float32's 17-digit repr 0.12345679104328156).
+    assert out["left_ee_pose"][0] == round(float(np.float32(0.1234567891)), 6) == 0.123457
+    assert out["left_ee_joint_state"] == [0.3]
+    assert all(len(repr(v).split(".")[-1]) <= 6 for v in out["left_ee_pose"])
     single = command_json(TOY_ARM_SPEC, {"arm": ArmCommand(pose, 1.0)})
     assert list(single) == ["ee_pose", "ee_joint_state"]
 
