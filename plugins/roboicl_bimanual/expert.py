@@ -184,13 +184,31 @@ class ScriptedExpert:
                 if prev is None:
                     prev = self._home[arm] if i == 0 else virtual[arm].copy()
                 if arm in wp.poses:
-                    goals[arm] = np.asarray(wp.poses[arm](w, prev), float)
+                    goals[arm] = self._reachable(arm, np.asarray(wp.poses[arm](w, prev), float))
                 elif wp.track and i in self._goals:
                     goals[arm] = self._goals[i][arm]
                 else:
                     goals[arm] = prev
             self._goals[i] = goals
         return self._goals[i]
+
+    def _reachable(self, arm: str, goal: np.ndarray) -> np.ndarray:
+        """``goal``, or the closest pose the arm can reach when it lies beyond its reach.
+
+        A back-off or carry height near the edge of the ViperX's reach is fine noise-free but a few
+        millimetres of policy noise push it out, and a goal the IK cannot reach is refused forever.
+        """
+        chain = self._emb._require_scene().chains[arm]
+        res = chain.solve(goal, self._emb.joint_state()[arm], iterations=REACH_ITERATIONS)
+        if res.success or res.reached_pose is None:
+            return goal
+        # Keep a margin inside the boundary: the solve's closest pose, pulled 1 cm further back.
+        reached = np.asarray(res.reached_pose, float)
+        back = reached[:3] - goal[:3]
+        norm = float(np.linalg.norm(back))
+        if norm > 1e-9:
+            reached[:3] = reached[:3] + REACH_MARGIN_M * back / norm
+        return reached
 
     def plan(self, horizon: int) -> np.ndarray:
         self._sync()
@@ -225,6 +243,12 @@ class ScriptedExpert:
         current = self._waypoints[self._idx].label if not self.done else "done: hold still"
         self.note = f"scripted expert: {current}"
         return rows
+
+
+#: IK iterations when checking that a waypoint goal is reachable (a far goal from the current joints).
+REACH_ITERATIONS = 100
+#: How far inside the reachable boundary an unreachable goal is moved.
+REACH_MARGIN_M = 0.01
 
 
 def expert_for(embodiment) -> ScriptedExpert:
