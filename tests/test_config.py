@@ -121,3 +121,9 @@ def test_window_method_changes_the_resume_fingerprint():
     same = resolve(composed("shots=3", "window_method=uniform"), plugins.registry())
     other = resolve(composed("shots=3", "window_method=gripper_events"), plugins.registry())
     assert fingerprint(base) == fingerprint(same) != fingerprint(other)
+
+
+def test_shot_scaling_preset_uses_gripper_event_windows_like_the_paper():
+    s = resolve(composed("experiment=shot_scaling", "shots=3"), plugins.registry())
+    assert (s.horizon, s.blocks_per_demo, s.memory_slots) == (15, 5, 5)
+    assert s.extra["window_method"] == "gripper_events"
