@@ -481,9 +481,37 @@ class TrajectoryGap:
         if self.episode_id is not None:
             out["episode_id"] = self.episode_id
         if self.chunks:
-            out["summary"] = {"chunks": [dict(c) for c in self.chunks]}
+            out["summary"] = gap_summary(self.chunks)
             out["summary_scope"] = GAP_SUMMARY_SCOPE
         return out
+
+
+#: Omitted chunks a gap summary lists one by one (the latest ones); earlier ones are counted.
+GAP_CHUNKS_LISTED = 3
+
+
+def gap_summary(chunks: tuple[Mapping[str, Any], ...]) -> dict[str, Any]:
+    """A gap's summary, bounded in size: totals over every omitted chunk, the last few verbatim.
+
+    The reference harness lists every omitted chunk, so at B=5 the request text grows with the
+    episode (about 70 KB of gap text by step 5,000) while the images stay bounded. Here a gap over
+    more than ``GAP_CHUNKS_LISTED`` chunks gives counts (chunks, executed and discarded steps,
+    interruptions, safety holds) and lists only the latest chunks with their notes verbatim, so the
+    text of the bounded selectors is flat in T. A gap over a few chunks reads as before.
+    """
+    listed = [dict(c) for c in chunks[-GAP_CHUNKS_LISTED:]]
+    if len(chunks) <= GAP_CHUNKS_LISTED:
+        return {"chunks": listed}
+    runs = [c.get("execution") or {} for c in chunks]
+    return {
+        "omitted_chunks": len(chunks),
+        "executed_steps": sum(int(r.get("executed_steps", 0)) for r in runs),
+        "discarded_prediction_steps": sum(int(r.get("discarded_prediction_steps", 0)) for r in runs),
+        "controller_interruptions": sum(bool(r.get("controller_interrupted")) for r in runs),
+        "local_safety_holds": sum(bool(r.get("local_safety_hold")) for r in runs),
+        "earlier_chunks_not_listed": len(chunks) - GAP_CHUNKS_LISTED,
+        "chunks": listed,
+    }
 
 
 # --------------------------------------------------------------------------------------------------

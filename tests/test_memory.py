@@ -63,10 +63,16 @@ def test_paper_worked_example_t700_b5():
     assert req.image_count == 10
     g = gaps(req)
     assert [x["omitted_action_interval"] for x in g] == [[15, 133], [148, 268], [283, 418], [433, 672]]
-    first = g[0]["summary"]["chunks"]
-    assert [c["action_interval"] for c in first][0] == [15, 30] and first[-1]["action_interval"] == [120, 133]
-    # execution notes survive verbatim in the summary
-    assert first[0]["execution"]["execution_note"] == "note 15->30"
+    summary = g[0]["summary"]
+    first = summary["chunks"]
+    # A gap over many chunks counts them all and lists the latest three (bounded text in T).
+    assert summary["omitted_chunks"] == summary["earlier_chunks_not_listed"] + 3 > 3
+    assert summary["executed_steps"] == sum(
+        it.executed_steps for it in its if 15 <= it.start_step and it.end_step <= 133)
+    assert summary["controller_interruptions"] >= 1
+    assert len(first) == 3 and first[-1]["action_interval"] == [120, 133]
+    # execution notes of the listed chunks survive verbatim in the summary
+    assert first[-1]["execution"]["execution_note"] == "note 120->133"
     assert first[-1]["execution"]["controller_interrupted"] is True
     assert all(x["source"] == "LIVE" and x["reason"] == "compressed_history" for x in g)
 
@@ -155,3 +161,29 @@ def test_selection_is_pure():
     for _ in range(2):
         AnchoredSelector().select(its, 687, 700, 5)
     assert [(i.start_step, i.end_step, i.exchanges) for i in its] == before
+
+
+def _text_chars(request) -> int:
+    from roboicl_core.grammar import TextPart
+
+    return sum(len(p.text) for m in request.messages if isinstance(m, UserMessage)
+               for p in m.parts if isinstance(p, TextPart))
+
+
+def test_request_text_is_flat_in_t_for_the_anchored_selector():
+    spec = h.bimanual_spec()
+    its = h.chain(spec, list(range(0, 5001, 15)))
+    b = builder(spec, AnchoredSelector(), 5, max_steps=5000)
+
+    def at(step):
+        upto = [it for it in its if it.end_step <= step]
+        request = b.build(upto, upto[-1].end_observation, [])
+        return _text_chars(request), gaps(request)
+
+    (after_last_anchor, _), (late, late_gaps) = at(4100), at(5000)
+    # 60 more omitted chunks after the last anchor (4000) add almost nothing: gap summaries count
+    # what they omit and list only the latest chunks. (Listing every chunk, as the reference does,
+    # grows the text by about 300 characters per chunk.)
+    assert late <= 1.10 * after_last_anchor, (after_last_anchor, late)
+    assert max(len(json.dumps(g)) for g in late_gaps) < 1500
+    assert sum(g["summary"]["omitted_chunks"] for g in late_gaps) > 250
