@@ -23,6 +23,7 @@ import numpy as np
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.grammar import ToolResult
+from roboicl_core.prompt_cache import PrefixCacheEstimate
 from roboicl_core.types import ActCall, ModelReply, Usage
 
 #: Margin kept inside the stated workspace box once a workspace refusal was read (metres).
@@ -51,6 +52,7 @@ class ScriptedModel:
         self._rng = np.random.default_rng(seed)
         self._drift_dir: np.ndarray | None = None
         self._calls = 0
+        self._cache = PrefixCacheEstimate()
 
     def start_episode(self, info: EpisodeInfo) -> None:
         if info.embodiment is None or not hasattr(info.embodiment, "expert"):
@@ -166,12 +168,12 @@ class ScriptedModel:
             {"actions": np.round(rows, 6).tolist(), "execution_note": note}, separators=(",", ":")
         )
         tokens_in = int(request.estimated_tokens)
-        # Estimate of what a caching provider would hit: nothing on the first call of an
-        # episode, then the marked stable prefix the previous request already sent.
-        share = request.cacheable_share if self._calls else 0.0
+        # What a caching provider could serve: the longest prefix this request shares with one
+        # already sent (the previous call, earlier episodes' first calls), in OpenAI's granularity.
+        cached = self._cache.observe(request) if hasattr(request, "messages") and hasattr(request, "tool") else 0
         usage = Usage(
             input_tokens=tokens_in,
-            cached_input_tokens=int(tokens_in * share),
+            cached_input_tokens=min(tokens_in, int(cached)),
             output_tokens=len(arguments) // 4,
             latency_s=time.perf_counter() - t0,
             calls=1,
