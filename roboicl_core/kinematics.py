@@ -14,8 +14,8 @@ it reached, never raised, because the executor turns it into a receipt.
 
 from __future__ import annotations
 
-import contextlib
 import math
+import os
 from typing import Any, Sequence
 
 import numpy as np
@@ -96,6 +96,7 @@ class KinematicChain:
         self.success_position_m = float(success_position_m)
         self.success_rotation_rad = float(success_rotation_rad)
         self._eye6 = np.eye(6)
+        limit_blas_threads()
 
     # ---------------------------------------------------------------------------------------------
     # Builders
@@ -317,11 +318,10 @@ class KinematicChain:
         configuration), a redundant arm also moves a ``posture_gain`` fraction towards it inside
         the Jacobian's null space, so long motions do not drift into awkward configurations.
         A target the arm cannot reach ends with ``success=False`` and ``reached_pose`` the closest
-        pose the solve found. BLAS runs single-threaded here: OpenBLAS threads on 6x6 matrices
-        cost 10x more than the algebra when the cores are busy with physics and rendering.
+        pose the solve found. Building a chain limits BLAS to one thread
+        (``limit_blas_threads``): OpenBLAS threads on 6x6 matrices cost more than the algebra.
         """
-        with _one_blas_thread():
-            return self._solve(target_pose7, q_seed, int(iterations), float(damping), float(tol_pos),
+        return self._solve(target_pose7, q_seed, int(iterations), float(damping), float(tol_pos),
                                float(tol_rot), posture, float(posture_gain))
 
     def _solve(self, target_pose7, q_seed, iterations, damping, tol_pos, tol_rot, posture,
@@ -391,22 +391,22 @@ _ROTATION_WEIGHT = 0.1
 _MIN_DAMPING, _MAX_DAMPING = 1e-3, 1.0
 
 
-_BLAS: Any = None
+def limit_blas_threads() -> None:
+    """Limit every BLAS library loaded so far to one thread (``ROBOICL_BLAS_THREADS`` overrides).
 
+    The IK's algebra is 6x6; OpenBLAS waking a second thread for it costs far more than the
+    arithmetic when the cores are busy with physics and rendering (1.9 ms for a 6x6 inverse inside
+    episodes against 3 µs on one thread, as measured). Limiting around each solve instead (and
+    restoring) makes OpenBLAS resize its pool every call, 20-50 µs, so each chain applies the limit
+    when it is built, which also catches libraries loaded since (robosuite brings scipy's): a
+    process that builds IK chains is a control process.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
 
-def _one_blas_thread() -> Any:
-    """A context that limits BLAS to one thread (threadpoolctl), built once per process."""
-    global _BLAS
-    if _BLAS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-
-            _BLAS = ThreadpoolController()
-        except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-            _BLAS = False
-    if _BLAS is False:
-        return contextlib.nullcontext()
-    return _BLAS.limit(limits=1, user_api="blas")
+        threadpool_limits(int(os.environ.get("ROBOICL_BLAS_THREADS", "1")), user_api="blas")
+    except Exception:  # pragma: no cover - threadpoolctl is a dependency; run unlimited without it
+        pass
 
 
 def _mj_body_id(model: Any, name: str) -> int:
@@ -417,4 +417,7 @@ def _mj_body_id(model: Any, name: str) -> int:
         raise ValueError(f"body {name!r} is not in the MuJoCo model; bodies are {names}") from None
 
 
-__all__ = ["DEFAULT_SUCCESS_POSITION_M", "DEFAULT_SUCCESS_ROTATION_RAD", "MAX_ITERATIONS", "KinematicChain"]
+__all__ = [
+    "DEFAULT_SUCCESS_POSITION_M", "DEFAULT_SUCCESS_ROTATION_RAD", "MAX_ITERATIONS", "KinematicChain",
+    "limit_blas_threads",
+]

@@ -248,3 +248,27 @@ def test_posture_term_keeps_a_redundant_arm_near_rest_without_losing_the_tip():
         q_plain, q_post = a.q, b.q
     assert np.linalg.norm(q_post - rest) < np.linalg.norm(q_plain - rest)
     assert np.linalg.norm(chain.fk(q_post)[:3] - pose[:3]) < 1e-3
+
+
+def test_ik_converges_to_tolerance_and_reports_the_closest_pose_when_out_of_reach(toy):
+    chain, q0 = toy[2], HOME_Q
+    pose = chain.fk(q0)
+    near = accumulate_pose(pose, [0.02, -0.01, 0.01, 0.05, 0.0, 0.1])
+    res = chain.solve(near, q0)
+    # Iterates until 0.1 mm / 1 mrad, not a fixed three steps.
+    assert res.success and res.position_error_m < 1e-4 and res.rotation_error_rad < 1e-3
+    far = np.r_[pose[:3] + [3.0, 0.0, 0.0], pose[3:]]
+    miss = chain.solve(far, q0)
+    assert not miss.success and miss.iterations <= 20
+    # The closest pose it found is the FK of the joints it returns, and it lies towards the target.
+    np.testing.assert_allclose(miss.reached_pose[:3], chain.fk(miss.q)[:3], atol=1e-9)
+    assert np.linalg.norm(far[:3] - miss.reached_pose[:3]) < np.linalg.norm(far[:3] - pose[:3])
+
+
+def test_building_a_chain_limits_blas_to_one_thread():
+    from threadpoolctl import threadpool_info
+
+    chain = KinematicChain.from_mujoco(mujoco.MjModel.from_xml_string(TOY_ARM_XML), "base", "link6", JOINTS)
+    chain.solve(chain.fk(HOME_Q), HOME_Q)
+    blas = [lib for lib in threadpool_info() if lib["user_api"] == "blas"]
+    assert blas and all(lib["num_threads"] == int(os.environ.get("ROBOICL_BLAS_THREADS", "1")) for lib in blas)
