@@ -181,14 +181,18 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "RoboICL run")
     est = " (estimated)" if res["tokens_estimated"] else ""
     out.write("\n## Resources\n\n| model calls | tokens in | cached | out | cache hit | API s | wall s |"
               " cost USD |\n|---:|---:|---:|---:|---:|---:|---:|---:|\n")
-    out.write(f"| {res['model_calls']} | {res['tokens_in']}{est} | {res['tokens_cached']} | "
-              f"{res['tokens_out']} | {_f(res['cache_hit_rate'], 3)} | {_f(res['api_seconds'], 2)} | "
+    out.write(f"| {res['model_calls']} | {res['tokens_in']}{est} | {res['tokens_cached']}{est} | "
+              f"{res['tokens_out']} | {_f(res['cache_hit_rate'], 3)}{est} | {_f(res['api_seconds'], 2)} | "
               f"{_f(res['wall_seconds'], 1)} | {_f(res['cost_usd'], 4)} |\n")
+    if est:
+        out.write("\nEstimated: token counts from the request text and images, and cached tokens as the longest "
+                  "prefix each request shares with one sent before it (OpenAI's 1,024-token minimum and "
+                  "128-token steps), not provider counters.\n")
     out.write("\n| task | shot | progress score | tokens (M) | KV-cache hit (%) | calls / chunks | API (min) |"
               " wall (min) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n")
     for t in resource_table(rows):
         out.write(f"| {t['task']} | {t['shots']} | {_f(t['score'], 0)} | {_f(t['tokens_m'], 3)}{est} | "
-                  f"{_f(t['cache_hit_pct'], 2)} | {_f(t['calls'])} / {_f(t['chunks'])} | "
+                  f"{_f(t['cache_hit_pct'], 2)}{est} | {_f(t['calls'])} / {_f(t['chunks'])} | "
                   f"{_f(t['api_min'], 2)} | {_f(t['wall_min'], 2)} |\n")
     by_call = hit_rate_by_call(rows)
     out.write(f"\nMean cache hit rate at the first call: {_f(by_call['first_call'], 3)}; over calls six onward: "
