@@ -102,3 +102,20 @@ def test_rows_at_ninety_percent_of_the_published_bounds_execute(name):
     finally:
         emb.close()
     assert min(shares.values()) >= 0.95, shares
+
+
+@pytest.mark.parametrize("spec", _specs(), ids=lambda s: s.name)
+def test_stated_horizon_steps_rate_and_image_layout_are_the_run_values(spec):
+    from roboicl_core.images import camera_offsets, mosaic_size
+
+    text = instructions_text(spec, TASK, 7, step_limit=333, train=False, calibration=None)
+    assert _number(r"Predict exactly (\d+) rows per act call", text) == 7
+    assert _number(r"The episode ends after (\d+) steps", text) == 333
+    assert _number(r"Commands run at ([0-9.]+) Hz", text) == spec.control_hz
+    assert _number(r"Each action row has (\d+) numbers", text) == spec.action_dim
+    if len(spec.cameras) > 1:
+        width, height = mosaic_size(spec)
+        assert f"one native {width}×{height} image joining {len(spec.cameras)} cameras" in text
+        for cam in spec.cameras:
+            x = camera_offsets(spec)[cam.name]
+            assert f"`{cam.name}`" in text and f"{cam.width}×{cam.height} at x {x}–{x + cam.width}" in text
