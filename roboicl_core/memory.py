@@ -8,6 +8,8 @@ folded by the builder into merged ``<TRAJECTORY_GAP>`` records (REFERENCE_SPEC �
 Built-ins:
 
 * ``anchored`` (the paper): B−1 fixed anchors at ``⌊iT/B⌋`` plus the latest interaction;
+* ``anchored_append``: the same anchors plus an append-only tail that compacts every ``tail``
+  interactions, so each request extends the previous one (prompt-cache friendly);
 * ``first_recent`` (the paper's ablation): the first interaction plus the latest B−1;
 * ``full``: every interaction (unbounded; the image cap decides whether it fits);
 * ``none``: no interaction in full; the request shows gaps and the current observation only.
@@ -90,6 +92,50 @@ class AnchoredSelector:
         return 2 * slots
 
 
+class AnchoredAppendSelector:
+    """The paper's B−1 anchors plus an append-only tail, so consecutive requests share their prefix.
+
+    ``anchored`` shows the latest interaction and folds the previous latest into a gap, so every
+    request differs from the one before it right after the last anchor and a provider's prompt
+    cache stops there. Here the interactions after the last compaction stay in full, in order: the
+    next request is the previous one plus the new interaction, a byte prefix a provider reuses.
+    Every ``tail`` interactions (by index; default B) the tail compacts: the interactions before
+    the newest one are folded into a gap, as ``anchored`` would. Anchors are held exactly as in
+    ``anchored`` and are the only ``stable`` (cache-marked) interactions. A tail costs its chunks'
+    endpoints in images (``tail + 1``, adjacent chunks share one), so with the image cap a smaller B
+    or ``memory.tail`` may be needed; a configuration that cannot fit is refused before it runs.
+    """
+
+    name = "anchored_append"
+
+    def __init__(self, tail: int | None = None) -> None:
+        if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 1):
+            raise ValueError(f"memory.tail={tail!r} is not valid; use a whole number >= 1 or null (= B)")
+        self.tail = tail
+
+    def _length(self, slots: int) -> int:
+        return max(1, int(self.tail if self.tail is not None else slots))
+
+    def select(
+        self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
+    ) -> MemorySelection:
+        anchored = AnchoredSelector().select(interactions, current_step, max_steps, slots)
+        latest = _latest(interactions, current_step)
+        if latest is None:
+            return anchored
+        length = self._length(slots)
+        start = (latest // length) * length
+        shown = set(anchored.shown) | set(range(start, latest + 1))
+        return MemorySelection(shown=tuple(sorted(shown)), stable=anchored.stable)
+
+    def max_shown(self, slots: int) -> int | None:
+        return max(0, slots - 1) + self._length(slots)
+
+    def max_images(self, slots: int) -> int:
+        """Anchors two images each; the contiguous tail its chunks plus one (shared endpoints)."""
+        return 2 * max(0, slots - 1) + self._length(slots) + 1
+
+
 class FirstRecentSelector:
     """The first interaction plus the latest B−1 (the paper's recent-memory ablation)."""
 
@@ -152,6 +198,11 @@ class NoMemorySelector:
 
 def _factory(cls: type) -> Callable[..., MemorySelector]:
     def make(**options: Any) -> MemorySelector:
+        if cls is AnchoredAppendSelector:
+            unknown = sorted(set(options) - {"tail"})
+            if unknown:
+                raise TypeError(f"memory selector 'anchored_append' takes only the option tail, got {unknown}")
+            return cls(**options)
         if options:
             raise TypeError(
                 f"memory selector {cls.name!r} takes no options, got {sorted(options)}; remove "
@@ -166,7 +217,7 @@ def _factory(cls: type) -> Callable[..., MemorySelector]:
 
 SELECTORS: dict[str, Callable[..., MemorySelector]] = {
     cls.name: _factory(cls)
-    for cls in (AnchoredSelector, FirstRecentSelector, FullSelector, NoMemorySelector)
+    for cls in (AnchoredSelector, AnchoredAppendSelector, FirstRecentSelector, FullSelector, NoMemorySelector)
 }
 
 
@@ -189,6 +240,7 @@ def live_image_bound(selector: MemorySelector, slots: int, nominal_chunks: int) 
 
 __all__ = [
     "SELECTORS",
+    "AnchoredAppendSelector",
     "AnchoredSelector",
     "FirstRecentSelector",
     "FullSelector",

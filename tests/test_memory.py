@@ -136,7 +136,7 @@ def test_full_and_none():
 
 
 def test_selectors_registry_and_protocol():
-    assert set(SELECTORS) == {"anchored", "first_recent", "full", "none"}
+    assert set(SELECTORS) == {"anchored", "anchored_append", "first_recent", "full", "none"}
     for name, factory in SELECTORS.items():
         sel = factory()
         assert isinstance(sel, MemorySelector) and sel.name == name
@@ -187,3 +187,28 @@ def test_request_text_is_flat_in_t_for_the_anchored_selector():
     assert late <= 1.10 * after_last_anchor, (after_last_anchor, late)
     assert max(len(json.dumps(g)) for g in late_gaps) < 1500
     assert sum(g["summary"]["omitted_chunks"] for g in late_gaps) > 250
+
+
+def test_anchored_append_extends_the_previous_request_between_compactions():
+    from roboicl_core.memory import AnchoredAppendSelector, SELECTORS
+    from roboicl_core.prompt_cache import request_fingerprint, shared_prefix_tokens
+
+    spec = h.bimanual_spec()
+    its = h.chain(spec, list(range(0, 700, 15)))
+    selector = SELECTORS["anchored_append"](tail=5)
+    assert isinstance(selector, AnchoredAppendSelector) and selector.max_images(5) == 2 * 4 + 6
+    b = builder(spec, selector, 5)
+    requests = [b.build(its[: n + 1], its[n].end_observation, []) for n in range(len(its))]
+    full_prefix = 0
+    for n in range(1, len(requests)):
+        prev, new = request_fingerprint(requests[n - 1]), request_fingerprint(requests[n])
+        shared = shared_prefix_tokens(prev, new)
+        if n % 5:  # no compaction: everything the previous request held is a prefix of this one
+            assert shared >= sum(t for _, t in prev) - sum(t for _, t in prev[-2:]), n
+            full_prefix += 1
+        sel = selector.select(its[: n + 1], its[n].end_step, 700, 5)
+        assert set(range((n // 5) * 5, n + 1)) <= set(sel.shown)  # the tail since the compaction
+        assert set(AnchoredSelector().select(its[: n + 1], its[n].end_step, 700, 5).shown) - {n} <= set(sel.shown)
+    assert full_prefix >= 0.75 * (len(requests) - 1)
+    with pytest.raises(ValueError, match="memory.tail"):
+        AnchoredAppendSelector(tail=0)
