@@ -36,6 +36,8 @@ SLOW_M = 0.008
 """Per-step translation near contact (grasping, placing)."""
 TURN_RAD = 0.05
 """Per-step rotation, capped at the embodiment's published rotation bound."""
+BOUND_MARGIN = 0.9
+"""Fraction of the published per-step bounds the expert plans at most."""
 MAX_JOINT_STEP_RAD = 0.05
 """Per-step joint motion the expert plans at most (the tracking lag adds about as much again)."""
 GRASP_STEPS = 8
@@ -198,10 +200,13 @@ class ScriptedExpert:
         phase = self.phases[self.index]
         goal, gripper = phase.goal(self)
         chain = self.emb.chain
-        spec = self.emb.spec  # the published bounds are the executable ones: never plan past them
+        # The published bounds are the executable ones: plan a little inside them, so the
+        # increments between recorded targets (which also carry the arm's sub-millimetre lag
+        # corrections) stay inside the bounds TRAIN windows are validated against.
+        spec = self.emb.spec
         return step_rows(
-            self.pose, goal, gripper, int(horizon), min(phase.speed_m, spec.max_translation_m),
-            min(TURN_RAD, spec.max_rotation_rad),
+            self.pose, goal, gripper, int(horizon), min(phase.speed_m, BOUND_MARGIN * spec.max_translation_m),
+            min(TURN_RAD, BOUND_MARGIN * spec.max_rotation_rad),
             joints=lambda pose, q: chain.solve(pose, q, iterations=3).q,
             q_start=self.emb.joint_state()["arm"], max_joint_rad=MAX_JOINT_STEP_RAD,
         )
