@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import logging
 import sys
 from pathlib import Path
 from typing import Any
+
 from omegaconf import DictConfig, OmegaConf
 
 from . import plugins
@@ -75,9 +78,37 @@ def run_command(cfg: DictConfig) -> float | None:
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(scrub(data))))
-    if settings.command == "record":
-        return _record(settings)
-    return _run(settings, model, gate)
+    with _user_errors(settings.run_dir):
+        if settings.command == "record":
+            return _record(settings)
+        return _run(settings, model, gate)
+
+
+#: OS errors a user's environment causes (full disk, read-only or forbidden directory, quota).
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT}
+
+
+@contextlib.contextmanager
+def _user_errors(run_dir: Any):
+    """Store, demonstration and disk problems end the run with one line naming the fix."""
+    from .artifacts import redact_text
+    from .demo_store import DemoIntegrityError, DemoStoreError
+    from .demos import WindowSelectionError
+    from .requests import ImageBudgetError
+
+    try:
+        yield
+    except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError) as exc:
+        raise UserError(redact_text(str(exc))) from None
+    except OSError as exc:
+        if exc.errno not in _ENVIRONMENT_ERRNOS:
+            raise
+        where = f" at {exc.filename}" if exc.filename else ""
+        raise UserError(
+            f"cannot write{where}: {exc.strerror}; free space or choose a writable place (hydra.run.dir=... "
+            f"for the run, ROBOICL_DEMO_STORE for demonstrations) and rerun: finished episodes are kept "
+            f"(run directory: {run_dir})."
+        ) from None
 
 
 def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:

@@ -13,13 +13,24 @@ The file layout follows robomimic so its users recognise it::
 
 Every demonstration carries a SHA-256 of its content; a demo whose data no longer matches its hash
 is refused with a message that says how to re-record it.
+
+Crash safety: an append copies the file, writes the new demonstration into the copy, flushes it to
+disk and renames it over the original (``os.replace`` is atomic), so a kill at any moment leaves
+either the old file or the new one, never a torn one; a stale copy is removed by the next append.
+Appends and the check-record-append of ``ensure_demonstrations`` hold an exclusive lock on
+``<task>.hdf5.lock`` (``fcntl.flock``), so concurrent recorders take turns instead of recording the
+same layout twice. New demonstrations are named one past the highest stored index, so a deleted
+group never makes a name collide. A file that cannot be opened is reported with its path, what is
+wrong and the command that fixes it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
@@ -100,6 +111,12 @@ def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.n
     return arrays
 
 
+def _demo_names(data: Any) -> list[str]:
+    """``demo_N`` group names in index order (other names are ignored)."""
+    names = [n for n in data.keys() if n.startswith("demo_") and n[5:].isdigit()]
+    return sorted(names, key=lambda n: int(n[5:]))
+
+
 class DemoStore:
     """One HDF5 file per (embodiment, task) under ``root``."""
 
@@ -109,48 +126,105 @@ class DemoStore:
     def path(self, embodiment: str, task: str) -> Path:
         return self.root / embodiment / f"{task}.hdf5"
 
-    def count(self, embodiment: str, task: str) -> int:
+    @contextlib.contextmanager
+    def locked(self, embodiment: str, task: str) -> Iterator[None]:
+        """Hold the store's exclusive lock for ``embodiment/task`` (other recorders wait)."""
+        import fcntl
+
+        path = self.path(embodiment, task)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(path.with_name(path.name + ".lock"), "a")
+        except OSError as exc:
+            raise DemoStoreError(
+                f"cannot use the demonstration store at {path.parent} ({exc.strerror or exc}); point "
+                "ROBOICL_DEMO_STORE (or demo_store=...) at a writable directory."
+            ) from None
+        with handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+    @contextlib.contextmanager
+    def _open(self, path: Path) -> Iterator[Any]:
+        """The store file opened for reading, or a ``DemoStoreError`` that says how to repair it."""
         import h5py
 
+        if path.is_dir():
+            raise DemoStoreError(f"{path} is a directory, not a demonstration file; move it away.")
+        try:
+            f = h5py.File(path, "r")
+        except OSError as exc:
+            raise DemoStoreError(
+                f"{path} is damaged and cannot be read ({str(exc).splitlines()[0][:160]}); remove it "
+                f"with `rm '{path}'` and the next run records its demonstrations again."
+            ) from None
+        with f:
+            yield f
+
+    def count(self, embodiment: str, task: str) -> int:
         path = self.path(embodiment, task)
         if not path.exists():
             return 0
-        with h5py.File(path, "r") as f:
-            return len(f["data"].keys()) if "data" in f else 0
+        with self._open(path) as f:
+            return len(_demo_names(f["data"])) if "data" in f else 0
 
     def layouts(self, embodiment: str, task: str) -> list[int]:
         """The layouts of the stored demonstrations, in store order."""
-        import h5py
-
         path = self.path(embodiment, task)
         if not path.exists():
             return []
-        with h5py.File(path, "r") as f:
+        with self._open(path) as f:
             data = f.get("data")
             if data is None:
                 return []
-            names = sorted(data.keys(), key=lambda n: int(n.split("_")[1]))
-            return [int(data[n].attrs["layout"]) for n in names]
+            return [int(data[n].attrs["layout"]) for n in _demo_names(data)]
 
     def append(self, traj: Trajectory, spec: EmbodimentSpec, provenance: dict[str, Any] | None = None) -> str:
-        """Write one trajectory as the next ``demo_N``; returns its content hash."""
+        """Write one trajectory as the next ``demo_N``, atomically; returns its content hash."""
+        with self.locked(traj.embodiment, traj.task):
+            return self._append_locked(traj, spec, provenance)
+
+    def _append_locked(self, traj: Trajectory, spec: EmbodimentSpec, provenance: dict[str, Any] | None) -> str:
         import h5py
 
         path = self.path(traj.embodiment, traj.task)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = _trajectory_arrays(traj, spec)
         hashed = {"task": traj.task, "layout": int(traj.layout), "seed": int(traj.seed),
                   "success": bool(traj.success), "source_id": traj.source_id,
                   "calibration": _calib_to_json(traj.calibration)}
         digest = content_sha256(arrays, traj.frames, hashed)
-        with h5py.File(path, "a") as f:
+        for stale in path.parent.glob(f"{path.name}.tmp-*"):  # left by a killed append (we hold the lock)
+            stale.unlink(missing_ok=True)
+        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+        if path.exists():
+            with self._open(path):  # a damaged file is reported, not copied
+                pass
+            shutil.copyfile(path, tmp)
+        try:
+            self._write_demo(h5py, tmp, traj, spec, arrays, digest, provenance)
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return digest
+
+    @staticmethod
+    def _write_demo(h5py: Any, target: Path, traj: Trajectory, spec: EmbodimentSpec,
+                    arrays: dict[str, np.ndarray], digest: str, provenance: dict[str, Any] | None) -> None:
+        with h5py.File(target, "a") as f:
             data = f.require_group("data")
             data.attrs["env_args"] = json.dumps(
                 {"embodiment": traj.embodiment, "task": traj.task, "action_dim": spec.action_dim,
                  "control_hz": spec.control_hz, "cameras": list(spec.camera_names),
                  "action_space": "world_ee_delta"}
             )
-            name = f"demo_{len(data.keys())}"
+            names = _demo_names(data)
+            name = f"demo_{int(names[-1][5:]) + 1 if names else 0}"
             g = data.create_group(name)
             for key, arr in arrays.items():
                 g.create_dataset(key, data=arr)
@@ -166,13 +240,10 @@ class DemoStore:
                 provenance=json.dumps(provenance or {}, default=str),
                 meta=json.dumps(traj.meta or {}, default=str),
             )
-            data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in data.keys()))
-        return digest
+            data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in _demo_names(data)))
 
     def load(self, embodiment: str, task: str, spec: EmbodimentSpec, count: int | None = None) -> list[Trajectory]:
         """The first ``count`` demonstrations, each checked against its content hash."""
-        import h5py
-
         path = self.path(embodiment, task)
         if not path.exists():
             raise DemoStoreError(
@@ -180,15 +251,26 @@ class DemoStore:
                 f"`python -m roboicl_core record embodiment={embodiment} task={task} episodes=N`."
             )
         out = []
-        with h5py.File(path, "r") as f:
-            names = sorted(f["data"].keys(), key=lambda n: int(n.split("_")[1]))
+        with self._open(path) as f:
+            if "data" not in f:
+                raise DemoStoreError(
+                    f"{path} holds no /data group (not a RoboICL demonstration file); remove it with "
+                    f"`rm '{path}'` and the next run records its demonstrations again."
+                )
+            names = _demo_names(f["data"])
             if count is not None and len(names) < count:
                 raise DemoStoreError(
                     f"{path} holds {len(names)} demonstrations, {count} requested; record more with "
                     f"`python -m roboicl_core record embodiment={embodiment} task={task} episodes={count}`."
                 )
             for name in names[:count]:
-                out.append(_read_demo(f["data"][name], path, name, embodiment, spec))
+                try:
+                    out.append(_read_demo(f["data"][name], path, name, embodiment, spec))
+                except (KeyError, OSError, TypeError) as exc:
+                    raise DemoIntegrityError(
+                        f"{path}:/data/{name} is incomplete or unreadable ({exc}); remove the file with "
+                        f"`rm '{path}'` and the next run records its demonstrations again."
+                    ) from None
         return out
 
 
@@ -310,7 +392,19 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
 def ensure_demonstrations(store: DemoStore, embodiment_factory: Callable[[], Any], task: TaskSpec,
                           count: int, seed: int = 0, max_attempts: int | None = None,
                           progress: bool = True) -> None:
-    """Record successful demonstrations until the store holds ``count`` for ``task``."""
+    """Record successful demonstrations until the store holds ``count`` for ``task``.
+
+    The store's lock is held throughout, so a second recorder of the same task waits and then
+    finds the demonstrations this one recorded instead of recording the same layouts again.
+    """
+    if store.count(task.embodiment, task.name) >= count:
+        return
+    with store.locked(task.embodiment, task.name):
+        _record_missing(store, embodiment_factory, task, count, seed, max_attempts, progress)
+
+
+def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], task: TaskSpec,
+                    count: int, seed: int, max_attempts: int | None, progress: bool) -> None:
     have = store.count(task.embodiment, task.name)
     if have >= count:
         return
@@ -335,7 +429,7 @@ def ensure_demonstrations(store: DemoStore, embodiment_factory: Callable[[], Any
             tried += 1
             if not traj.success:
                 continue
-            store.append(traj, embodiment.spec, provenance=run_provenance())
+            store._append_locked(traj, embodiment.spec, run_provenance())
             have += 1
             bar.update(1)
     finally:

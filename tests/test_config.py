@@ -127,3 +127,14 @@ def test_shot_scaling_preset_uses_gripper_event_windows_like_the_paper():
     s = resolve(composed("experiment=shot_scaling", "shots=3"), plugins.registry())
     assert (s.horizon, s.blocks_per_demo, s.memory_slots) == (15, 5, 5)
     assert s.extra["window_method"] == "gripper_events"
+
+
+def test_cli_reports_a_damaged_demonstration_store_in_one_line(tmp_path):
+    store = tmp_path / "demos"
+    (store / "franka").mkdir(parents=True)
+    (store / "franka" / "lift.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\x00" * 64)  # truncated
+    out = _cli("shots=1", "layouts=1", f"demo_store={store}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2, out.stderr[-2000:]
+    err = [line for line in out.stderr.strip().splitlines() if not line.startswith("episodes:")]  # tqdm
+    assert len(err) == 1 and err[0].startswith("roboicl: error: ") and "damaged" in err[0], err
+    assert f"rm '{store / 'franka' / 'lift.hdf5'}'" in err[0] and "Traceback" not in out.stderr

@@ -267,3 +267,116 @@ def test_recorded_toy_arm_demonstrations_round_trip_into_a_bundle(tmp_path):
     for episode, t in zip(bundle.episodes, loaded):
         assert episode.starts[0] == 0 and episode.starts[-1] == t.num_frames - 1 - horizon
         assert episode.calibration is not None and episode.calibration.camera == "front"
+
+
+# --------------------------------------------------------------------------------------------------
+# Crash safety, damage, concurrency
+# --------------------------------------------------------------------------------------------------
+
+
+def test_an_append_that_dies_midway_leaves_the_stored_demonstrations_intact(tmp_path, monkeypatch):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    store.append(demo(spec, 20, 0), spec)
+    path = store.path(spec.name, "put_bottles")
+    before = path.read_bytes()
+
+    def dies(h5py_mod, target, *args):
+        with h5py_mod.File(target, "a") as f:
+            f.require_group("data").create_group("demo_1").create_dataset("actions", data=np.zeros(3))
+        raise KeyboardInterrupt("killed while writing")
+
+    monkeypatch.setattr(DemoStore, "_write_demo", staticmethod(dies))
+    with pytest.raises(KeyboardInterrupt):
+        store.append(demo(spec, 20, 1), spec)
+    assert path.read_bytes() == before and not list(path.parent.glob("*.tmp-*"))
+    monkeypatch.undo()
+    assert len(store.load(spec.name, "put_bottles", spec)) == 1
+    store.append(demo(spec, 20, 1), spec)
+    assert [t.source_id for t in store.load(spec.name, "put_bottles", spec)] == ["store-demo-0", "store-demo-1"]
+
+
+def test_a_sigkill_during_appends_never_breaks_the_store(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = f"""
+import sys; sys.path.insert(0, {str(h.__file__.rsplit('/', 1)[0])!r})
+import icl_helpers as h, numpy as np
+from roboicl_core.demo_store import DemoStore
+spec = h.franka_spec(width=320, height=240)
+store = DemoStore({str(tmp_path)!r})
+for k in range(1000):
+    t = h.trajectory(spec, 60, source_id=f"kill-{{k}}", seed=k)
+    store.append(t, spec)
+    print(k, flush=True)
+"""
+    spec = h.franka_spec(width=320, height=240)
+    store = DemoStore(tmp_path)
+    rng = np.random.default_rng(0)
+    for kill in range(5):
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline()  # at least one append finished: the file exists
+        time.sleep(float(rng.uniform(0.0, 0.3)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        stored = store.load(spec.name, "put_bottles", spec)  # opens, every hash checks
+        assert len(stored) == store.count(spec.name, "put_bottles") >= kill + 1
+
+
+def test_a_damaged_file_is_reported_with_its_path_and_the_fix(tmp_path):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    store.append(demo(spec, 20), spec)
+    path = store.path(spec.name, "put_bottles")
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # truncated by a crash elsewhere
+    for call in (lambda: store.count(spec.name, "put_bottles"), lambda: store.load(spec.name, "put_bottles", spec),
+                 lambda: store.append(demo(spec, 20, 1), spec)):
+        with pytest.raises(DemoStoreError, match=rf"{path}.*damaged.*rm '{path}'"):
+            call()
+
+
+def test_a_deleted_demonstration_does_not_make_the_next_name_collide(tmp_path):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    for k in range(3):
+        store.append(demo(spec, 20, k), spec)
+    with h5py.File(store.path(spec.name, "put_bottles"), "a") as f:
+        del f["data/demo_1"]
+    store.append(demo(spec, 20, 3), spec)
+    with h5py.File(store.path(spec.name, "put_bottles"), "r") as f:
+        assert sorted(f["data"].keys()) == ["demo_0", "demo_2", "demo_3"]
+    assert [t.source_id for t in store.load(spec.name, "put_bottles", spec)] == [
+        "store-demo-0", "store-demo-2", "store-demo-3"]
+
+
+def test_concurrent_appends_take_turns(tmp_path):
+    import threading
+
+    spec = h.franka_spec()
+    errors = []
+
+    def worker(k):
+        try:
+            DemoStore(tmp_path).append(demo(spec, 20, k), spec)
+        except Exception as exc:  # pragma: no cover - the assertion below reports it
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    stored = DemoStore(tmp_path).load(spec.name, "put_bottles", spec)
+    assert sorted(t.source_id for t in stored) == [f"store-demo-{k}" for k in range(4)]
+
+
+def test_an_unwritable_store_is_one_clear_error(tmp_path):
+    spec = h.franka_spec()
+    blocker = tmp_path / "store"
+    blocker.write_text("a file where the store directory should be")
+    with pytest.raises(DemoStoreError, match="writable directory"):
+        DemoStore(blocker).append(demo(spec, 20), spec)
