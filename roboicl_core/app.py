@@ -76,6 +76,11 @@ def run_command(cfg: DictConfig) -> float | None:
     except (ConfigError, LookupError, ValueError) as exc:
         raise UserError(str(exc)) from None
     run_dir = Path(settings.run_dir)
+    if settings.command == "run":
+        from .evaluate import check_run_directory
+
+        with _user_errors(run_dir):
+            check_run_directory(settings)  # before config.yaml of another run is overwritten
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(scrub(data))))
     with _user_errors(settings.run_dir):
@@ -91,14 +96,14 @@ _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, err
 @contextlib.contextmanager
 def _user_errors(run_dir: Any):
     """Store, demonstration and disk problems end the run with one line naming the fix."""
-    from .artifacts import redact_text
+    from .artifacts import RunDirectoryError, redact_text
     from .demo_store import DemoIntegrityError, DemoStoreError
     from .demos import WindowSelectionError
     from .requests import ImageBudgetError
 
     try:
         yield
-    except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError) as exc:
+    except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError, RunDirectoryError) as exc:
         raise UserError(redact_text(str(exc))) from None
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRNOS:

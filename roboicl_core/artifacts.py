@@ -13,6 +13,7 @@ Accounting lives beside decisions here and is never fed back to the model.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -22,7 +23,7 @@ import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -228,6 +229,43 @@ def provenance() -> dict[str, Any]:
         "created_unix": time.time(),
         "argv": sys.argv,
     }
+
+
+class RunDirectoryError(LookupError):
+    """A run directory another process holds, or one that belongs to other settings."""
+
+
+@contextlib.contextmanager
+def run_directory_lock(run_dir: str | os.PathLike) -> Iterator[None]:
+    """Hold ``run_dir/.lock`` exclusively while a suite runs; a second process gets one clear error.
+
+    ``fcntl.flock`` locks die with their process, so a killed run never leaves the directory locked;
+    the holder's PID is written into the lock file only to name it in the error.
+    """
+    import fcntl
+
+    path = Path(run_dir) / ".lock"
+    handle = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise RunDirectoryError(
+                f"run directory {run_dir} is in use by process {holder}; wait for it to finish, or run "
+                "with another hydra.run.dir (two runs in one directory would record episodes twice)."
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+    finally:
+        handle.close()
 
 
 class EpisodeArtifacts:

@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any, Callable
 
 from . import plugins
-from .artifacts import EpisodeArtifacts, append_jsonl, atomic_write_json, provenance, read_jsonl
+from .artifacts import (
+    EpisodeArtifacts,
+    RunDirectoryError,
+    append_jsonl,
+    atomic_write_json,
+    provenance,
+    read_jsonl,
+    run_directory_lock,
+)
 from .budget import RunBudgetReached, run_cost
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, EpisodeSettings, run_episode
@@ -150,9 +158,36 @@ def make_gate(settings: RunSettings) -> Any:
     return plugins.registry().get("gate", settings.gate)(**settings.gate_options)
 
 
+def check_run_directory(settings: RunSettings) -> list[dict[str, Any]]:
+    """The run directory's recorded rows, or ``RunDirectoryError`` when they are of other settings."""
+    run_dir = Path(settings.run_dir)
+    fp = fingerprint(settings)
+    recorded = read_jsonl(run_dir / RESULTS_JSONL)
+    others = sorted({str(r.get("fingerprint")) for r in recorded} - {fp})
+    if others:
+        raise RunDirectoryError(
+            f"run directory {run_dir} holds episodes of other settings (fingerprint {others[0][:12]}…, "
+            f"this run {fp[:12]}…); rerun with the settings it was made with to resume, or give this run "
+            f"its own directory (hydra.run.dir=...). Nothing was changed."
+        )
+    return recorded
+
+
 def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
               gate: Any = None) -> list[dict[str, Any]]:
-    """Run every (task, layout) episode not yet recorded in the run directory; returns all rows."""
+    """Run every (task, layout) episode not yet recorded in the run directory; returns all rows.
+
+    The directory is locked for the run (a second process on it is refused with the holder's PID)
+    and belongs to one settings fingerprint: a run with other settings is refused before it touches
+    the other run's files.
+    """
+    run_dir = Path(settings.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with run_directory_lock(run_dir):
+        return _run_suite(settings, progress, model, gate)
+
+
+def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
     from .images import ImageCache
@@ -163,11 +198,12 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.rglob(".*.tmp"):  # left by an atomic write that a kill interrupted
         stale.unlink(missing_ok=True)
-    atomic_write_json(run_dir / "provenance.json", provenance())
     fp = fingerprint(settings)
     results_path = run_dir / RESULTS_JSONL
-    rows = [r for r in read_jsonl(results_path) if r.get("fingerprint") == fp]
+    recorded = check_run_directory(settings)
+    rows = [r for r in recorded if r.get("fingerprint") == fp]
     done = {r["key"] for r in rows}
+    atomic_write_json(run_dir / "provenance.json", provenance())
 
     factory = registry.get("embodiment", settings.embodiment)
     make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731

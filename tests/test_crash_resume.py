@@ -133,13 +133,49 @@ def test_a_line_that_lost_only_its_newline_is_kept(toy_settings):
     assert len(rows) == len(lines) == 3 and len({json.loads(line)["key"] for line in lines}) == 3
 
 
-def test_changed_settings_do_not_count_as_done(toy_settings):
+def test_a_directory_of_other_settings_is_refused_and_left_as_it_was(toy_settings):
+    from roboicl_core.artifacts import RunDirectoryError
+
+    a = toy_settings(layouts=LAYOUTS[:1])
+    run_suite(a, progress=False)
+    run_dir = Path(a.run_dir)
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file() and p.name != ".lock"}
+    b = toy_settings(layouts=LAYOUTS[:1], max_corrections=1)
+    with pytest.raises(RunDirectoryError, match="other settings.*hydra.run.dir"):
+        run_suite(b, progress=False)
+    after = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file() and p.name != ".lock"}
+    assert after == before  # A's episodes, results and reports are untouched
+    rows = run_suite(a, progress=False)  # A resumes: nothing left to run
+    assert len(rows) == 1 and rows[0]["fingerprint"] == read_jsonl(run_dir / "results.jsonl")[0]["fingerprint"]
+
+
+def test_a_second_process_on_a_run_directory_is_refused_with_the_holders_pid(toy_settings):
+    import multiprocessing as mp
+
+    from roboicl_core.artifacts import RunDirectoryError, run_directory_lock
+
     settings = toy_settings(layouts=LAYOUTS[:1])
-    run_suite(settings, progress=False)
-    other = toy_settings(layouts=LAYOUTS[:1], max_corrections=1)
-    rows = run_suite(other, progress=False)
-    assert len(rows) == 1 and rows[0]["fingerprint"] != read_jsonl(Path(settings.run_dir) / "results.jsonl")[0][
-        "fingerprint"]
+    run_dir = Path(settings.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ctx = mp.get_context("fork")
+    holding, release = ctx.Event(), ctx.Event()
+
+    def hold():
+        with run_directory_lock(run_dir):
+            holding.set()
+            release.wait(30)
+
+    proc = ctx.Process(target=hold)
+    proc.start()
+    try:
+        assert holding.wait(30)
+        with pytest.raises(RunDirectoryError, match=rf"in use by process {proc.pid}"):
+            run_suite(settings, progress=False)
+        assert not (run_dir / "results.jsonl").exists()
+    finally:
+        release.set()
+        proc.join(30)
+    assert len(run_suite(settings, progress=False)) == 1  # free again once the holder is gone
 
 
 # --------------------------------------------------------------------------------------------------
