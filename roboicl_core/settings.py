@@ -7,6 +7,7 @@ that names the fix.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -221,6 +222,20 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
         "max_reused_segments", "budget",
     }
+    unknown = sorted(set(cfg) - known - EXTRA_KEYS)
+    if unknown:
+        name = unknown[0]
+        close = difflib.get_close_matches(name, sorted(known | EXTRA_KEYS), n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]}={cfg[name]!r}? " if close else ""
+        raise ConfigError(
+            f"unknown setting {name!r}; {hint}A key added with +{name}=... is read by nothing, so it "
+            "would change nothing; `python -m roboicl_core --cfg job` lists the settings."
+        )
+    if len(set(layouts)) != len(layouts):
+        raise ConfigError(f"layouts={list(layouts)} names a layout twice; each layout runs once, list it once.")
+    names = [t.name for t in tasks]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"tasks={names} names a task twice; each task runs once, list it once.")
     return RunSettings(
         command=command,
         embodiment=emb_name,
@@ -250,6 +265,10 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         max_reused_segments=max_reused,
         budget=_budget(cfg.get("budget")),
     )
+
+
+#: Top-level settings read outside this module (TRAIN window rule, `record +append=true`).
+EXTRA_KEYS = frozenset({"window_method", "append"})
 
 
 __all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots", "UnknownPluginError"]

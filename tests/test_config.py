@@ -138,3 +138,15 @@ def test_cli_reports_a_damaged_demonstration_store_in_one_line(tmp_path):
     err = [line for line in out.stderr.strip().splitlines() if not line.startswith("episodes:")]  # tqdm
     assert len(err) == 1 and err[0].startswith("roboicl: error: ") and "damaged" in err[0], err
     assert f"rm '{store / 'franka' / 'lift.hdf5'}'" in err[0] and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("+shot=3", "unknown setting 'shot'; did you mean shots=3?"),
+    ("+layout=2", "did you mean layouts=2?"),
+    ("layouts=[0,0]", "names a layout twice"),
+    ("tasks=[lift,lift]", "names a task twice"),
+])
+def test_settings_that_would_silently_do_nothing_or_twice_are_refused(override, needle):
+    with pytest.raises(ConfigError) as info:
+        resolve(composed(override), plugins.registry())
+    assert needle in str(info.value)
