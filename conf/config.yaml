@@ -47,11 +47,12 @@ video: true             # write an MP4 of the camera mosaic per episode
 hydra:
   # Run directories are named by the command's overrides, so rerunning the same command resumes
   # the same run (finished episodes are skipped). Pass hydra.run.dir=... for a fresh one.
+  # (roboicl_path: turns the slashes of model names and overrides into underscores, one folder each.)
   run:
-    dir: runs/${embodiment.name}-${model.name}/${hydra.job.override_dirname}
+    dir: runs/${roboicl_path:${embodiment.name}-${model.name}}/${roboicl_path:${hydra.job.override_dirname}}
   sweep:
-    dir: multirun/${embodiment.name}-${model.name}
-    subdir: ${hydra.job.override_dirname}
+    dir: multirun/${roboicl_path:${embodiment.name}-${model.name}}
+    subdir: ${roboicl_path:${hydra.job.override_dirname}}
   job_logging:
     root:
       level: WARNING    # keep simulator and GL libraries' INFO chatter out of the console
@@ -61,8 +62,8 @@ hydra:
       override_dirname:
         # A key on the command line must not name the run directory, and a budget must not either:
         # raising one and rerunning the same command resumes the same run directory.
-        exclude_keys: [model.api_key, budget.max_calls, budget.max_input_tokens, budget.max_cost_usd,
-                       budget.run_max_cost_usd, budget.max_consecutive_refusals]
+        exclude_keys: [model.api_key, budget.max_calls, budget.max_input_tokens,
+                       budget.max_cost_usd, budget.run_max_cost_usd, budget.max_consecutive_refusals]
   callbacks:
     gather_results:
       _target_: roboicl_core.hydra_callbacks.GatherResults

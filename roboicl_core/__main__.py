@@ -37,7 +37,18 @@ def print_plugins() -> int:
 def hydra_entry(cfg: DictConfig) -> float | None:
     from .app import run_command
 
-    return run_command(cfg)
+    try:
+        return run_command(cfg)
+    except Exception:
+        # A bug, not a user's mistake: show the traceback, but with registered secrets redacted and
+        # without Hydra's "Error executing job with overrides: [...]" line, which echoes every
+        # override, a literal model.api_key included.
+        import traceback
+
+        from .artifacts import redact_text
+
+        print(redact_text(traceback.format_exc()), file=sys.stderr, end="")
+        raise SystemExit(1) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         from . import viewer
 
         return viewer.main(args[0] if args else None, args[1:])
+    # A literal key on the command line is a secret from the first line Hydra logs.
+    from .artifacts import install_log_redaction, register_secrets
+
+    register_secrets(a.split("=", 1)[1] for a in args
+                     if a.lstrip("+~").split("=", 1)[0].endswith("api_key") and "=" in a)
+    install_log_redaction()
     # Plugins are loaded before Hydra composes, so their config search paths are visible.
     plugins.manager()
     from hydra_plugins.roboicl_searchpath import register as register_searchpath

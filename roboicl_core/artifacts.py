@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import platform
 import subprocess
@@ -164,6 +165,35 @@ def config_secrets(data: Any) -> list[str]:
 def register_secrets(values: Iterable[Any]) -> None:
     """Redact these values from everything written from now on (short ones would mangle text)."""
     _REGISTERED_SECRETS.update(v for v in values if isinstance(v, str) and len(v) >= 8)
+
+
+_LOG_REDACTION = False
+
+
+def install_log_redaction() -> None:
+    """Redact known secrets from every log record of the process (Hydra's job lines included).
+
+    Hydra logs each job's overrides (``#0 : model.api_key=...``) before any job code runs, through
+    handlers it configures itself, so the record factory is the one place that sees them all.
+    """
+    global _LOG_REDACTION
+    if _LOG_REDACTION:
+        return
+    _LOG_REDACTION = True
+    make = logging.getLogRecordFactory()
+
+    def redacted(*args: Any, **kwargs: Any) -> logging.LogRecord:
+        record = make(*args, **kwargs)
+        try:
+            message = record.getMessage()
+        except Exception:  # a malformed record is logging's problem to report, not ours
+            return record
+        clean = redact_text(message)
+        if clean != message:
+            record.msg, record.args = clean, ()
+        return record
+
+    logging.setLogRecordFactory(redacted)
 
 
 def redact_text(text: str, secrets: Iterable[str] | None = None, replacement: str = REDACTED) -> str:

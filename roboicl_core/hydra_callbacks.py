@@ -72,7 +72,7 @@ class GatherResults(Callback):
 
 
 class RedactSecrets(Callback):
-    """Redacts credentials from the files Hydra saves beside a job (``.hydra/*.yaml``).
+    """Redacts credentials from the files Hydra saves (``.hydra/*.yaml``, a sweep's ``multirun.yaml``).
 
     Hydra writes the composed config and the command-line overrides before the job starts, so a
     literal ``model.api_key=...`` would sit there in plain text; the job's own files are scrubbed
@@ -87,11 +87,16 @@ class RedactSecrets(Callback):
         data = OmegaConf.to_container(config, resolve=False)
         data.pop("hydra", None)
         register_secrets(config_secrets(data))
+        paths: list[Path] = []
         subdir = config.hydra.output_subdir
-        if subdir is None:
-            return
-        saved = Path(config.hydra.runtime.output_dir) / str(subdir)
-        for path in saved.glob("*.yaml"):
+        if subdir is not None:
+            paths += list((Path(config.hydra.runtime.output_dir) / str(subdir)).glob("*.yaml"))
+        if str(config.hydra.mode).endswith("MULTIRUN"):
+            # The launcher saved the sweep's overrides (a literal key included) before any job ran.
+            paths.append(Path(str(config.hydra.sweep.dir)) / "multirun.yaml")
+        for path in paths:
+            if not path.is_file():
+                continue
             text = path.read_text(encoding="utf-8")
             clean = redact_text(text, replacement="REDACTED")  # a plain YAML scalar in any position
             if clean != text:

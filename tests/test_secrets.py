@@ -129,3 +129,17 @@ def test_cli_run_leaves_no_key_anywhere(tmp_path):
     assert sum(len(f) for f in failed) == 2  # the fault messages were stored, redacted
     assert "model.api_key=REDACTED" in (run_dir / ".hydra" / "overrides.yaml").read_text()
     assert "api_key: '[redacted]'" in (run_dir / "config.yaml").read_text()
+
+
+@pytest.mark.slow
+def test_cli_multirun_leaves_no_key_in_any_file_or_console_line(tmp_path):
+    env = toy_plugin.toy_env(tmp_path)
+    sweep = tmp_path / "sweep"
+    with fp.FakeProvider(lifetime_s=120, default=fp.tool_call(hold_still())) as srv:
+        command = cli(srv.url, f"model.api_key={CLI_KEY}", "video=false", f"hydra.sweep.dir={sweep}", "seed=0,1")
+        out = subprocess.run([*command[:3], "-m", *command[3:]],
+                             env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (sweep / "multirun.yaml").exists() and len(list(sweep.glob("*/results.jsonl"))) == 2
+    assert leaks(tmp_path, CLI_KEY) == []
+    assert CLI_KEY not in out.stdout + out.stderr
