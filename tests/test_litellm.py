@@ -508,3 +508,15 @@ def test_local_servers_need_no_key_and_get_only_supported_params(model, srv, req
     assert "parallel_tool_calls" not in ollama.payload(request_)  # litellm cannot map it for Ollama
     with pytest.raises(ProviderConfigError, match="ollama_chat/llava"):
         LiteLLMModel("ollama/llava")  # the completion endpoint takes no tools
+
+
+@pytest.mark.parametrize("arguments", [
+    '{"actions": [[' + "9" * 5000 + ']], "execution_note": "x"}',  # past Python's 4,300-digit int limit
+    '{"actions": ' + "[" * 5000 + "]" * 5000 + ', "execution_note": "x"}',  # nested past the recursion limit
+], ids=["5000-digit number", "nested 5000 deep"])
+def test_act_arguments_litellm_cannot_decode_go_back_to_the_model_and_are_not_resent(model, srv, request_,
+                                                                                     arguments):
+    srv.script(fp.tool_call(arguments))
+    reply = model(max_attempts=3).propose(request_)
+    assert reply.call is None and "could not be decoded" in reply.error and "flat list" in reply.error
+    assert len(srv.requests) == 1  # the model's fault, billed once, never retried as a server error

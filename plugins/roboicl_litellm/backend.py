@@ -288,6 +288,10 @@ class LiteLLMModel:
                                                    describe=f"model {self.model_name}")
         except ProviderError as exc:
             exc.usage = failed_usage(exc.attempts, time.perf_counter() - t0)
+            if exc.kind == "undecodable_reply":
+                self._calls += 1
+                return ModelReply(call=None, usage=exc.usage, error=UNDECODABLE_ARGUMENTS,
+                                  raw={"api": self.api_mode, "model": self.model_name, "error": str(exc)})
             raise
         latency = time.perf_counter() - t0
         self._calls += 1
@@ -321,6 +325,10 @@ class LiteLLMModel:
 
 ACT = "act"
 ONE_CALL = "Answer with exactly one act tool call per turn."
+UNDECODABLE_ARGUMENTS = (
+    "the act call's arguments could not be decoded: they hold a number with thousands of digits or "
+    "lists nested thousands deep; actions is a flat list of rows of ordinary decimal numbers. " + ONE_CALL
+)
 
 
 def _check_call(name: Any, arguments: Any, count: int, text: str, cut_off: bool) -> str | None:

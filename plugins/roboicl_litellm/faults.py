@@ -76,8 +76,13 @@ class Fault:
 
 _RETRYABLE_KINDS = {"rate_limit", "server", "timeout", "connection", "bad_response"}
 
+#: What Python's JSON decoder says about act arguments it cannot turn into numbers and lists.
+_UNDECODABLE_ARGUMENT_MARKERS = ("maximum recursion depth", "recursionerror", "exceeds the limit",
+                                 "integer string conversion")  # matched against lower-cased text
+
 # What each deterministic failure asks the user to do.
 FIXES = {
+    "undecodable_reply": "the model's act arguments could not be decoded; the model is told why",
     "auth": "check the API key (model.api_key_env or the provider's usual variable) and its permissions",
     "quota": "the account's quota or credit is exhausted; add credit or switch model.name",
     "content_policy": "the provider refused the content; inspect the last request in the run directory",
@@ -179,6 +184,10 @@ def classify(exc: BaseException) -> Fault | None:
         return Fault(kind, kind in _RETRYABLE_KINDS, status, wait if kind in _RETRYABLE_KINDS else None,
                      message)
 
+    # The model's own output that litellm could not decode (a number of thousands of digits, lists
+    # nested thousands deep): the model's fault, reported to it, never resent (it is billed again).
+    if "invalid response object" in text and any(m in text for m in _UNDECODABLE_ARGUMENT_MARKERS):
+        return fault("undecodable_reply")
     # Deterministic refusals first: some arrive as 429 (quota) or under a retryable class name.
     if any(m in text for m in _QUOTA_MARKERS):
         return fault("quota")
