@@ -145,7 +145,16 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
                           progress=progress)
     trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
     method = "terminal_fallback" if task.terminal_fallback else settings.extra.get("window_method", "uniform")
-    return build_train_bundle(trajectories, spec, horizon, settings.blocks_per_demo, method=method)
+    count = settings.blocks_per_demo
+    if settings.blocks_auto:
+        # J=auto follows the paper (12 at K=1, 5 at K>=2) where the demonstrations are long enough;
+        # a shorter one holds (N-1-H)//H + 1 non-overlapping windows ending at its last frame.
+        fits = min((t.num_frames - 1 - horizon) // horizon + 1 for t in trajectories)
+        if 2 <= fits < count:  # selection keeps both endpoints, so J >= 2
+            log.warning("%s/%s demonstrations hold %d windows of H=%d; blocks_per_demo=auto uses %d "
+                        "instead of %d", task.embodiment, task.name, fits, horizon, fits, count)
+            count = fits
+    return build_train_bundle(trajectories, spec, horizon, count, method=method)
 
 
 def make_model(settings: RunSettings) -> Any:

@@ -56,6 +56,8 @@ class RunSettings:
     """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
     budget: Budget = field(default_factory=Budget)
     """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
+    blocks_auto: bool = False
+    """``blocks_per_demo=auto``: J may be lowered to what a short demonstration holds."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
@@ -264,6 +266,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         plan_rows=plan_rows,
         max_reused_segments=max_reused,
         budget=_budget(cfg.get("budget")),
+        blocks_auto=j in ("auto", None),
     )
 
 

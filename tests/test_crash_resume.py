@@ -224,3 +224,24 @@ def test_killed_suite_resumes_with_every_episode_exactly_once(tmp_path):
         report.append(f"seed {seed}: killed with {before}/{len(KEYS)} episodes recorded")
     print("; ".join(report))
     assert killed_mid_run >= 2, report
+
+
+def test_auto_blocks_fit_a_short_demonstration_and_explicit_blocks_do_not(toy_settings, caplog):
+    from roboicl_core.demos import WindowSelectionError
+    from roboicl_core.evaluate import build_train
+    from roboicl_core.horizon import resolve_horizon
+
+    auto = toy_settings(layouts=LAYOUTS[:1], shots=1, horizon=2)  # the toy demo is 8 frames: 3 windows
+    task = auto.tasks[0]
+    factory = lambda: plugins.registry().get("embodiment", auto.embodiment)(**auto.embodiment_options)  # noqa: E731
+    emb = factory()
+    spec = emb.spec
+    emb.close()
+    horizon = resolve_horizon(auto.horizon, auto.step_limit_for(task))
+    with caplog.at_level("WARNING", logger="roboicl"):
+        bundle = build_train(auto, task, spec, horizon, factory, progress=False)
+    assert len(bundle.episodes[0].starts) == 3 < auto.blocks_per_demo == 12
+    assert "blocks_per_demo=auto uses 3 instead of 12" in caplog.text
+    explicit = toy_settings(layouts=LAYOUTS[:1], shots=1, horizon=2, blocks_per_demo=12)
+    with pytest.raises(WindowSelectionError, match="fewer than J=12"):
+        build_train(explicit, task, spec, horizon, factory, progress=False)
