@@ -380,4 +380,3 @@ def test_an_unwritable_store_is_one_clear_error(tmp_path):
     blocker.write_text("a file where the store directory should be")
     with pytest.raises(DemoStoreError, match="writable directory"):
         DemoStore(blocker).append(demo(spec, 20), spec)
-
