@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -150,3 +151,20 @@ def test_settings_that_would_silently_do_nothing_or_twice_are_refused(override, 
     with pytest.raises(ConfigError) as info:
         resolve(composed(override), plugins.registry())
     assert needle in str(info.value)
+
+
+@pytest.mark.parametrize("code", ["ENOSPC", "EROFS", "EACCES"])
+def test_a_full_or_read_only_disk_during_a_run_is_one_line_naming_the_fix(code, capsys):
+    import errno
+
+    from roboicl_core.app import UserError, _user_errors
+
+    with pytest.raises(UserError) as info:
+        with _user_errors("/runs/x"):
+            raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)), "/runs/x/results.jsonl")
+    assert info.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("roboicl: error: cannot write at /runs/x/results.jsonl") and "hydra.run.dir" in line
+    with pytest.raises(OSError):  # anything else is a bug and keeps its traceback
+        with _user_errors("/runs/x"):
+            raise OSError(errno.EBADF, "Bad file descriptor")
