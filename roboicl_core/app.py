@@ -40,6 +40,7 @@ class BudgetStop(SystemExit):
 def check_before_start(settings: RunSettings) -> None:
     """Everything that can be refused from the config alone, before a simulator or model starts."""
     from .horizon import resolve_horizon
+    from .memory import live_image_bound
     from .requests import check_image_budget
 
     selector = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
@@ -59,6 +60,7 @@ def check_before_start(settings: RunSettings) -> None:
             max_shown=max_shown,
             selector=settings.memory,
             unbounded=unbounded,
+            live_images=None if unbounded else live_image_bound(selector, settings.memory_slots, max_shown),
         )
 
 

@@ -469,15 +469,18 @@ def check_image_budget(
     max_shown: int | None = None,
     selector: str = "",
     unbounded: bool = False,
+    live_images: int | None = None,
 ) -> int:
     """Config-time check of ``2·K·J + terminal + 2·B <= cap`` (before any bundle or simulator exists).
 
     ``max_shown`` is the selector's bound on interactions shown in full (``None``: unbounded,
     then only the TRAIN part and the current view are checked here; ``RequestBuilder`` checks
-    the exact count per episode and per request). Returns the worst-case image count.
+    the exact count per episode and per request). ``live_images``, when given, is the selector's
+    own worst case (``memory.live_image_bound``: adjacent chunks share an endpoint image) and
+    replaces ``2·max_shown``. Returns the worst-case image count.
     """
     train = 2 * shots * blocks_per_demo + terminal_observations if shots else 0
-    live = 1 if max_shown is None else max(1, 2 * max_shown)
+    live = live_images if live_images is not None else (1 if max_shown is None else max(1, 2 * max_shown))
     _check_total(
         train=train, terminal=terminal_observations if shots else 0, live=live, cap=image_cap,
         shots=shots, blocks=blocks_per_demo, slots=slots, selector=selector or "configured",
