@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -301,7 +300,3 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
     return rows
 
 
-def settings_json(settings: RunSettings) -> dict[str, Any]:
-    data = asdict(settings)
-    data["tasks"] = [t.name for t in settings.tasks]
-    return data

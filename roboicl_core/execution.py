@@ -24,7 +24,13 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from .grammar import command_json, ledger_sha256, row_layout, tracking_json  # one implementation for TRAIN and LIVE
+from .grammar import (  # one implementation for TRAIN and LIVE
+    MAX_NOTE_CHARS,
+    command_json,
+    ledger_sha256,
+    row_layout,
+    tracking_json,
+)
 from .geometry import accumulate_pose, wrap_angle
 from .types import (
     ARM_ACTION_WIDTH,
@@ -39,8 +45,6 @@ from .types import (
     RobotState,
 )
 
-#: Longest accepted ``execution_note``.
-MAX_NOTE_CHARS = 400
 #: Arguments longer than this are refused unparsed; a 25 x 14 chunk with a full note is ~12k characters.
 MAX_ARGUMENT_CHARS = 1_000_000
 #: Norm bounds are compared with this slack so that a row computed to exactly the bound passes.

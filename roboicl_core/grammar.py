@@ -36,6 +36,8 @@ from .types import (
 
 #: Decimals of every number a model reads (the action rows allow at most six).
 NDIGITS = 6
+#: Longest ``execution_note`` of an act call: the tool schema, the instructions and validation all say this.
+MAX_NOTE_CHARS = 400
 
 
 @dataclass(frozen=True)
@@ -350,6 +352,7 @@ def tracking_json(
 
 __all__ = [
     "ACT",
+    "MAX_NOTE_CHARS",
     "NDIGITS",
     "END_OF_REFERENCE",
     "ImagePart",

@@ -34,6 +34,7 @@ from .demos import TrainBlock, TrainBundle, TrainObservation
 from .grammar import (
     ACT,
     END_OF_REFERENCE,
+    MAX_NOTE_CHARS,
     ImagePart,
     Message,
     TextPart,
@@ -57,7 +58,6 @@ from .images import ImageCache, camera_offsets, mosaic_size
 from .memory import check_committed, live_image_bound
 from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Observation, TaskSpec
 
-NOTE_MAX_CHARS = 400
 
 
 class ImageBudgetError(ValueError):
@@ -105,7 +105,7 @@ def instructions_text(
         f"You control the {spec.name} robot ({'arms ' + ', '.join(spec.arm_names) if multi else 'one arm'}). "
         f"{spec.description} Each turn you receive RGB images, the task instruction and proprioception, and "
         f"you answer with exactly one `{ACT}` tool call. Reason internally; `execution_note` is a brief note "
-        f"of intent and uncertainty (at most {NOTE_MAX_CHARS} characters). You have no access to object "
+        f"of intent and uncertainty (at most {MAX_NOTE_CHARS} characters). You have no access to object "
         f"poses, rewards, task code or scene layouts. The task ({task.name}) is described in the first "
         "user message.",
         f"The end effector (EE) of {'each arm' if multi else 'the arm'} is its controlled frame ({frames}): "
@@ -252,7 +252,7 @@ def act_tool(spec: EmbodimentSpec, horizon: int, plan_rows: int | None = None) -
                         "items": {"type": "number"},
                     },
                 },
-                "execution_note": {"type": "string", "maxLength": NOTE_MAX_CHARS},
+                "execution_note": {"type": "string", "maxLength": MAX_NOTE_CHARS},
             },
             "required": ["actions", "execution_note"],
         },

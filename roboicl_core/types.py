@@ -17,14 +17,13 @@ Conventions used throughout:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
 #: Width of one arm's block in an action row: ``[dx, dy, dz, rx, ry, rz, gripper]``.
 ARM_ACTION_WIDTH = 7
 
-TaskCategory = Literal["Open", "Memory", "Precision", "Long-Horizon"]
 TASK_CATEGORIES: tuple[str, ...] = ("Open", "Memory", "Precision", "Long-Horizon")
 
 
@@ -297,17 +296,6 @@ class IKResult:
     iterations: int = 0
     reached_pose: np.ndarray | None = None
     """The tip pose at ``q`` (``[x, y, z, qw, qx, qy, qz]``): the closest the solve got to the target."""
-
-
-@dataclass(frozen=True)
-class GuardEvent:
-    """A controller event the model sees in its receipt (rejection, interruption, veto, hold)."""
-
-    type: str
-    payload: Mapping[str, Any]
-
-    def to_json(self) -> dict[str, Any]:
-        return {"type": self.type, **dict(self.payload)}
 
 
 @dataclass

@@ -119,3 +119,16 @@ def test_stated_horizon_steps_rate_and_image_layout_are_the_run_values(spec):
         for cam in spec.cameras:
             x = camera_offsets(spec)[cam.name]
             assert f"`{cam.name}`" in text and f"{cam.width}×{cam.height} at x {x}–{x + cam.width}" in text
+
+
+def test_the_stated_note_limit_is_the_enforced_one():
+    from roboicl_core.requests import act_tool
+
+    spec = _specs()[0]
+    text = instructions_text(spec, TASK, 5, step_limit=300, train=False, calibration=None)
+    limit = int(_number(r"at most (\d+) characters", text))
+    assert act_tool(spec, 5)["parameters"]["properties"]["execution_note"]["maxLength"] == limit
+    row = _row(spec, 0, 0.0, 0.0)
+    for note, ok in (("n" * limit, True), ("n" * (limit + 1), False)):
+        parsed = parse_act(json.dumps({"actions": [row] * 5, "execution_note": note}), spec, 5, 0)
+        assert isinstance(parsed, InvalidActionReceipt) is not ok
