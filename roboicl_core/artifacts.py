@@ -37,8 +37,12 @@ SECRET_ENV_SUFFIXES = ("_API_KEY", "_TOKEN", "_SECRET", "_KEY")
 REDACTED = "[redacted]"
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` so that readers see the old file or the new one, never a torn one."""
+def atomic_write_text(path: str | os.PathLike, text: str, durable: bool = True) -> None:
+    """Write ``text`` so that readers see the old file or the new one, never a torn one.
+
+    ``durable=False`` skips the fsync: for files a crash makes worthless anyway (an unfinished
+    episode's requests and replies are rewritten when the episode is run again).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -46,19 +50,22 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; artifacts follow the umask like any file
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def atomic_write_json(path: str | os.PathLike, data: Any) -> None:
-    atomic_write_text(path, json.dumps(scrub(data), indent=2, default=_json_default) + "\n")
+def atomic_write_json(path: str | os.PathLike, data: Any, *, durable: bool = True, indent: int | None = 2) -> None:
+    text = json.dumps(scrub(data), indent=indent, default=_json_default,
+                      separators=None if indent is not None else (",", ":"))
+    atomic_write_text(path, text + "\n", durable=durable)
 
 
-def append_jsonl(path: str | os.PathLike, record: Any) -> None:
+def append_jsonl(path: str | os.PathLike, record: Any, durable: bool = True) -> None:
     """Append one JSON line and force it to disk (a crash leaves at most a torn last line)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -66,8 +73,9 @@ def append_jsonl(path: str | os.PathLike, record: Any) -> None:
     with open(path, "a+b") as fh:
         _end_torn_line(fh)
         fh.write(line.encode("utf-8"))
-        fh.flush()
-        os.fsync(fh.fileno())
+        if durable:
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 def _end_torn_line(fh: Any) -> None:
@@ -321,8 +329,11 @@ class EpisodeArtifacts:
         self._frames = 0
         self._progress: list[dict[str, Any]] = []
 
+    # Per-call files are compact and not fsynced: an episode a crash interrupts is run again from
+    # its start (its directory is replaced), so only results.jsonl has to survive a power cut.
     def request(self, index: int, request: Any) -> None:
-        atomic_write_json(self.dir / "requests" / f"{index:04d}.json", request.to_json(blob_dir=self.blobs))
+        atomic_write_json(self.dir / "requests" / f"{index:04d}.json", request.to_json(blob_dir=self.blobs),
+                          durable=False, indent=None)
 
     def reply(self, index: int, reply: ModelReply) -> None:
         data = {
@@ -334,10 +345,10 @@ class EpisodeArtifacts:
             "usage": reply.usage.to_json(),
             "raw": reply.raw,
         }
-        atomic_write_json(self.dir / "replies" / f"{index:04d}.json", data)
+        atomic_write_json(self.dir / "replies" / f"{index:04d}.json", data, durable=False, indent=None)
 
     def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None:
-        append_jsonl(self.dir / "receipts.jsonl", {"call": index, "kind": kind, "receipt": receipt})
+        append_jsonl(self.dir / "receipts.jsonl", {"call": index, "kind": kind, "receipt": receipt}, durable=False)
 
     def step(self, step: int, progress: Progress) -> None:
         # Buffered: one fsync per episode, not per control step.
