@@ -84,7 +84,7 @@ def pick(arm: str, obj: str, *, tip_z: Callable[[World], float], period: float |
         p = point(w)
         return link6_for_tip([p[0], p[1], tip_z(w)], quat(w))
 
-    held = lambda w: w.in_hand(arm, obj)  # noqa: E731
+    held = lambda w: w.holds(arm, obj)  # noqa: E731
     return [
         Waypoint(f"{tag}: move above it", {arm: above}, {arm: OPEN}),
         Waypoint(f"{tag}: descend", {arm: down}, {arm: OPEN}, speed=SLOW),
@@ -105,7 +105,7 @@ def place(arm: str, obj: str, dest: Callable[[World], np.ndarray], *, clearance:
         q = None if quat is None else quat(w)
         return carried_pose(w, arm, obj, dest(w) + np.array([0.0, 0.0, height]), q)
 
-    held = lambda w: w.in_hand(arm, obj)  # noqa: E731
+    held = lambda w: w.holds(arm, obj)  # noqa: E731
     return [
         Waypoint(f"{tag}: carry it above the spot", {arm: lambda w, prev: target(w, clearance)},
                  {arm: CLOSED}, track=True, check=held, retry=retry),
@@ -210,7 +210,7 @@ def right_presents(w0: World, obj: str) -> list[Waypoint]:
         q = aligned_topdown("right", obj, lambda w: 0.0, math.pi)(w)
         return carried_pose(w, "right", obj, dest, q)
 
-    held = lambda w: w.in_hand("right", obj)  # noqa: E731
+    held = lambda w: w.holds("right", obj)  # noqa: E731
     return grasp + [
         Waypoint(f"right holds {obj} up in the middle", {"right": middle}, {"right": CLOSED},
                  track=True, settle=4, check=held, retry=grasp[0].label),

@@ -146,6 +146,14 @@ class World:
         left, right = self._finger_touch[arm]
         return name in left and name in right
 
+    def holds(self, arm: str, name: str) -> bool:
+        """``name`` is held by ``arm``: between its closed fingers, or pressed by both of them.
+
+        The geometric test alone calls a block dropped once it has slid a little along the pads
+        (an imprecise policy's jerks do that) while both fingers still grip it.
+        """
+        return self.in_hand(arm, name) or (self.finger_opening(arm) <= 0.9 and self.grasped(arm, name))
+
     def in_hand(self, arm: str, name: str, margin: float = 0.015) -> bool:
         """``name`` sits between the closed fingers of ``arm`` (geometric, so contacts that flicker
         for a step do not make the expert think it dropped something)."""
