@@ -542,60 +542,54 @@ class Executor:
         observed: Mapping[str, np.ndarray],
         seed: Mapping[str, np.ndarray],
     ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-        limit = float(self.spec.max_joint_step_rad)
         targets: dict[str, np.ndarray] = {}
         violations: list[dict[str, Any]] = []
         for arm in self.spec.arms:
             res = results.get(arm.name) if isinstance(results, Mapping) else None
-            q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
-            if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)):
-                violations.append(
-                    {
-                        "arm": arm.name,
-                        "error": "invalid_candidate",
-                        "detail": f"IK returned no finite {arm.dof}-joint solution",
-                    }
-                )
-                continue
-            if not getattr(res, "success", False):
-                # The solver iterates to its tolerance, so a miss means the pose is out of reach.
-                entry = {
-                    "arm": arm.name,
-                    "error": "target_unreachable",
-                    "position_error_m": _r6(res.position_error_m),
-                    "rotation_error_rad": _r6(res.rotation_error_rad),
-                }
-                reached = getattr(res, "reached_pose", None)
-                if reached is not None and np.all(np.isfinite(reached)):
-                    entry["nearest_reachable_position_m"] = [_r6(v) for v in np.asarray(reached)[:3]]
-                violations.append(entry)
-                continue
-            periodic = self._periodic.get(arm.name)
-            d_obs = np.abs(_joint_delta(q, observed[arm.name], periodic))
-            d_prev = np.abs(_joint_delta(q, seed[arm.name], periodic))
-            worst = np.maximum(d_obs, d_prev)
-            if float(worst.max()) > limit:
-                violations.append(
-                    {
-                        "arm": arm.name,
-                        "joint": arm.joint_names[int(np.argmax(worst))],
-                        "error": "joint_target_jump",
-                        "max_current_delta_rad": _r6(d_obs.max()),
-                        "max_previous_delta_rad": _r6(d_prev.max()),
-                        "limit_rad": limit,
-                    }
-                )
-                continue
-            targets[arm.name] = q
+            q, violation = self._arm_target(arm, res, observed[arm.name], seed[arm.name])
+            if violation is None:
+                targets[arm.name] = q
+            else:
+                violations.append(violation)
         return targets, violations
 
-    def _continuous(self, arm: ArmSpec, res: Any, observed: np.ndarray, seed: np.ndarray) -> bool:
+    def _arm_target(self, arm: ArmSpec, res: Any, observed: np.ndarray,
+                    seed: np.ndarray) -> tuple[np.ndarray | None, dict[str, Any] | None]:
+        """One arm's IK result as ``(joint targets, None)``, or ``(None, the violation)``."""
+        limit = float(self.spec.max_joint_step_rad)
         q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
-        if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)) or not getattr(res, "success", False):
-            return False
+        if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)):
+            return None, {
+                "arm": arm.name,
+                "error": "invalid_candidate",
+                "detail": f"IK returned no finite {arm.dof}-joint solution",
+            }
+        if not getattr(res, "success", False):
+            # The solver iterates to its tolerance, so a miss means the pose is out of reach.
+            entry = {
+                "arm": arm.name,
+                "error": "target_unreachable",
+                "position_error_m": _r6(res.position_error_m),
+                "rotation_error_rad": _r6(res.rotation_error_rad),
+            }
+            reached = getattr(res, "reached_pose", None)
+            if reached is not None and np.all(np.isfinite(reached)):
+                entry["nearest_reachable_position_m"] = [_r6(v) for v in np.asarray(reached)[:3]]
+            return None, entry
         periodic = self._periodic.get(arm.name)
-        worst = max(np.abs(_joint_delta(q, observed, periodic)).max(), np.abs(_joint_delta(q, seed, periodic)).max())
-        return bool(worst <= self.spec.max_joint_step_rad)
+        d_obs = np.abs(_joint_delta(q, observed, periodic))
+        d_prev = np.abs(_joint_delta(q, seed, periodic))
+        worst = np.maximum(d_obs, d_prev)
+        if float(worst.max()) > limit:
+            return None, {
+                "arm": arm.name,
+                "joint": arm.joint_names[int(np.argmax(worst))],
+                "error": "joint_target_jump",
+                "max_current_delta_rad": _r6(d_obs.max()),
+                "max_previous_delta_rad": _r6(d_prev.max()),
+                "limit_rad": limit,
+            }
+        return q, None
 
     def _admissible_scale(self, arm_name: str, pose: np.ndarray, increment: np.ndarray,
                           observed: Mapping[str, np.ndarray], seed: Mapping[str, np.ndarray]) -> float:
@@ -611,7 +605,7 @@ class Executor:
                 return False
             target = np.asarray(target, dtype=np.float32).astype(float)
             res = self.embodiment.solve_ik({arm_name: target}, {arm_name: seed[arm_name]}).get(arm_name)
-            return self._continuous(arm, res, observed[arm_name], seed[arm_name])
+            return self._arm_target(arm, res, observed[arm_name], seed[arm_name])[1] is None
 
         lo, hi = 0.0, 1.0
         if not passes(0.0):
