@@ -616,11 +616,11 @@ class Executor:
         return math.floor(lo * 100.0) / 100.0
 
     def _workspace_violations(self, commands: Mapping[str, ArmCommand]) -> list[dict[str, Any]]:
-        lo, hi = self.spec.workspace_low, self.spec.workspace_high
-        if lo is None and hi is None:
+        box = self.spec.workspace_box()
+        if box is None:
             return []
-        lo_a = np.full(3, -np.inf) if lo is None else np.asarray(lo, float)
-        hi_a = np.full(3, np.inf) if hi is None else np.asarray(hi, float)
+        lo_a, hi_a = box
+        lo, hi = self.spec.workspace_low, self.spec.workspace_high
         out = []
         for name, cmd in commands.items():
             p = np.asarray(cmd.pose[:3], float)

@@ -100,6 +100,14 @@ class EmbodimentSpec:
     def camera_names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.cameras)
 
+    def workspace_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The workspace box as ``(low, high)`` arrays (an unset corner is ∓inf), or ``None``."""
+        if self.workspace_low is None and self.workspace_high is None:
+            return None
+        low = np.full(3, -np.inf) if self.workspace_low is None else np.asarray(self.workspace_low, float)
+        high = np.full(3, np.inf) if self.workspace_high is None else np.asarray(self.workspace_high, float)
+        return low, high
+
     def arm_slice(self, index: int) -> slice:
         """Columns of arm ``index`` in an action row."""
         return slice(ARM_ACTION_WIDTH * index, ARM_ACTION_WIDTH * (index + 1))

@@ -70,7 +70,6 @@ class ScriptedModel:
         self._scale = 1.0
         self._keep_inside = False
         self._last_call_id: str | None = None
-        self.corrections = {"scaled": 0, "kept_inside": 0}
 
     def _perturb(self, rows: np.ndarray) -> np.ndarray:
         spec = self._info.spec
@@ -115,7 +114,6 @@ class ScriptedModel:
             factor = min(scales) if scales else 0.5
             # 0 means even holding still jumped: the arm lags, so move gently while it catches up.
             self._scale = max(MIN_SCALE, 0.9 * factor * self._scale if factor > 0 else 0.5 * self._scale)
-            self.corrections["scaled"] += 1
         elif receipt.get("executed_steps", 0) and not events:
             self._scale = min(1.0, self._scale * 1.5)
         if kinds & {"action_rejected_workspace", "action_rejected_unreachable"}:
@@ -124,11 +122,10 @@ class ScriptedModel:
     def _inside(self, rows: np.ndarray) -> np.ndarray:
         """Rows whose accumulated targets stay inside the stated box (clipping keeps each row's norm)."""
         spec = self._info.spec
-        if spec.workspace_low is None and spec.workspace_high is None:
+        box = spec.workspace_box()
+        if box is None:
             return rows
-        lo = np.full(3, -np.inf) if spec.workspace_low is None else np.asarray(spec.workspace_low, float)
-        hi = np.full(3, np.inf) if spec.workspace_high is None else np.asarray(spec.workspace_high, float)
-        lo, hi = lo + WORKSPACE_MARGIN_M, hi - WORKSPACE_MARGIN_M
+        lo, hi = box[0] + WORKSPACE_MARGIN_M, box[1] - WORKSPACE_MARGIN_M
         state = self._info.embodiment.observe(render=False).state
         rows = np.array(rows, dtype=float)
         for i, arm in enumerate(spec.arms):
@@ -148,9 +145,7 @@ class ScriptedModel:
                 sl = spec.arm_slice(i)
                 rows[:, sl.start : sl.start + 6] *= self._scale
         if self._keep_inside:
-            inside = self._inside(rows)
-            self.corrections["kept_inside"] += int(not np.allclose(inside, rows))
-            rows = inside
+            rows = self._inside(rows)
         return rows
 
     def propose(self, request) -> ModelReply:
