@@ -321,11 +321,6 @@ class KinematicChain:
         pose the solve found. Building a chain limits BLAS to one thread
         (``limit_blas_threads``): OpenBLAS threads on 6x6 matrices cost more than the algebra.
         """
-        return self._solve(target_pose7, q_seed, int(iterations), float(damping), float(tol_pos),
-                               float(tol_rot), posture, float(posture_gain))
-
-    def _solve(self, target_pose7, q_seed, iterations, damping, tol_pos, tol_rot, posture,
-               posture_gain) -> IKResult:
         seed = np.asarray(q_seed, dtype=float).reshape(-1)
         if seed.shape != (self.nq,):
             raise ValueError(f"q_seed needs {self.nq} numbers {self.joint_names}, got {seed.size}")
