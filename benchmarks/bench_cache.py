@@ -25,7 +25,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from roboicl_core.prompt_cache import provider_granularity
+from roboicl_core.prompt_cache import provider_granularity, shared_prefix_tokens
 
 RUNS = (
     ("franka lift K=3", ["embodiment=franka", "task=lift", "shots=3", "layouts=2"]),
@@ -58,15 +58,6 @@ def fingerprint(request: dict) -> list[tuple[bytes, int]]:
     return out
 
 
-def _shared(a, b) -> int:
-    n = 0
-    for (da, ta), (db, _) in zip(a, b):
-        if da != db:
-            break
-        n += ta
-    return n
-
-
 def _marked_share(request: dict, fp) -> float:
     stable = int(request.get("stable_length") or 0)
     total = sum(t for _, t in fp)
@@ -83,7 +74,7 @@ def measure(run_dir: Path, remembered: int = 8) -> dict:
             usage = json.loads(reply_path.read_text()).get("usage", {}) if reply_path.exists() else {}
             fp = fingerprint(request)
             total = sum(t for _, t in fp)
-            best = max((_shared(fp, s) for s in seen[-remembered:]), default=0)
+            best = max((shared_prefix_tokens(fp, s) for s in seen[-remembered:]), default=0)
             seen.append(fp)
             reported = (usage.get("cached_input_tokens") or 0) / usage["input_tokens"] if usage.get("input_tokens") else None
             rows.append({"call": int(path.stem), "measured": provider_granularity(best) / total,
