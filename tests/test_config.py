@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -47,9 +48,14 @@ def test_explicit_knobs_win():
     ("horizon=0", "horizon=0 is not valid"),
     ("shots=-1", "shots=-1"),
     ("layouts=0", "layouts=0"),
+    # Settings that would silently do nothing, or run an episode twice.
+    ("+shot=3", "unknown setting 'shot'; did you mean shots=3?"),
+    ("+layout=2", "did you mean layouts=2?"),
+    ("layouts=[0,0]", "names a layout twice"),
+    ("tasks=[lift,lift]", "names a task twice"),
 ])
 def test_bad_knobs_fail_with_the_fix(override, needle):
-    with pytest.raises(ConfigError, match=needle):
+    with pytest.raises(ConfigError, match=re.escape(needle)):
         resolve(composed(override), plugins.registry())
 
 
@@ -139,18 +145,6 @@ def test_cli_reports_a_damaged_demonstration_store_in_one_line(tmp_path):
     err = [line for line in out.stderr.strip().splitlines() if not line.startswith("episodes:")]  # tqdm
     assert len(err) == 1 and err[0].startswith("roboicl: error: ") and "damaged" in err[0], err
     assert f"rm '{store / 'franka' / 'lift.hdf5'}'" in err[0] and "Traceback" not in out.stderr
-
-
-@pytest.mark.parametrize("override,needle", [
-    ("+shot=3", "unknown setting 'shot'; did you mean shots=3?"),
-    ("+layout=2", "did you mean layouts=2?"),
-    ("layouts=[0,0]", "names a layout twice"),
-    ("tasks=[lift,lift]", "names a task twice"),
-])
-def test_settings_that_would_silently_do_nothing_or_twice_are_refused(override, needle):
-    with pytest.raises(ConfigError) as info:
-        resolve(composed(override), plugins.registry())
-    assert needle in str(info.value)
 
 
 @pytest.mark.parametrize("code", ["ENOSPC", "EROFS", "EACCES"])
