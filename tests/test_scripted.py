@@ -11,7 +11,7 @@ import pytest
 from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.grammar import ToolResult
 from roboicl_core.types import ArmSpec, ArmState, EmbodimentSpec, Observation, RobotState, Stage, TaskSpec
-from roboicl_models.scripted import WORKSPACE_MARGIN_M, ScriptedModel
+from roboicl_models.scripted import NOISE_KINDS, WORKSPACE_MARGIN_M, ScriptedModel
 
 SPEC = EmbodimentSpec(
     name="stub", description="", arms=(ArmSpec("arm", ("j1",), "tip"),), cameras=(),
@@ -35,9 +35,9 @@ class StubEmbodiment:
         return Observation(0, RobotState({"arm": ArmState(np.zeros(1), 1.0, pose)}))
 
 
-def _model(**kw) -> ScriptedModel:
+def _model(z: float = 0.28, horizon: int = 4, **kw) -> ScriptedModel:
     model = ScriptedModel(**kw)
-    model.start_episode(EpisodeInfo(TASK, SPEC, 4, 0, 0, "ep", embodiment=StubEmbodiment()))
+    model.start_episode(EpisodeInfo(TASK, SPEC, horizon, 0, 0, "ep", embodiment=StubEmbodiment(z)))
     return model
 
 
@@ -97,3 +97,31 @@ def test_an_inattentive_model_ignores_its_receipts():
     model = _model(attentive=False)
     first = model.propose(_request("none", {}))
     assert np.allclose(_rows(model.propose(_request(first.call.call_id, CONTINUITY))), [ROW] * 4)
+
+
+def test_a_model_pushed_outside_the_box_steps_back_inside_after_a_workspace_refusal():
+    model = _model(z=0.305, attentive=True)  # the arm sits 5 mm above the box top
+    first = model.propose(_request("none", {}))
+    rows = _rows(model.propose(_request(first.call.call_id, WORKSPACE)))
+    z = 0.305 + np.cumsum(rows[:, 2])  # the executor accumulates from the observed pose
+    assert z.max() <= 0.3 - WORKSPACE_MARGIN_M + 1e-9
+    assert np.linalg.norm(rows[:, :3], axis=1).max() <= SPEC.max_translation_m
+
+
+def _target_errors(kind: str) -> np.ndarray:
+    """Accumulated target error (noisy minus clean) of one chunk, per row, for ``noise_kind``."""
+    model = _model(noise_m=0.002, noise_kind=kind, attentive=False, horizon=400)
+    rows = _rows(model.propose(_request("none", {})))
+    return np.cumsum(rows[:, :3] - np.array(ROW[:3]), axis=0)
+
+
+def test_noise_kinds_put_the_error_where_they_say():
+    call = _target_errors("call")  # one aim error per call: every row's target shifted alike
+    assert np.abs(call[0]).max() > 0 and np.allclose(call, call[0])
+    target = _target_errors("target")  # independent per-row target errors of noise_m each
+    assert 0.0015 < target.std(axis=0).mean() < 0.0025
+    row = _target_errors("row")  # errors on each increment: the targets random-walk away
+    assert np.abs(row[-100:]).mean() > 4 * np.abs(target[-100:]).mean()
+    assert set(NOISE_KINDS) == {"row", "target", "call"}
+    with pytest.raises(ValueError, match="model.noise_kind"):
+        ScriptedModel(noise_kind="gaussian")

@@ -17,6 +17,7 @@ layouts: 5
 video: false
 model:                  # an imperfect, slow policy: per-row noise, a constant drift, thinking time
   noise_m: 0.006
+  noise_kind: row       # jitter on every row, the setting the gate's figures were measured with
   drift_m: 0.002
   latency_s: 0.5
 hydra:

@@ -145,6 +145,8 @@ class ScriptedExpert:
         self._trace: list[tuple[int, int]] = []
         self._plan_step = self._emb.step
         self._retries = 0
+        self._restarts = 0
+        self._done_since: int | None = None
         self._home = {arm: self._emb.world.ee_pose(arm) for arm in ARMS}
         self.note = self._waypoints[0].label if self._waypoints else "done"
 
@@ -171,6 +173,26 @@ class ScriptedExpert:
             self._idx, self._settle = target, 0
             if wp.retry is None:
                 break
+        self._maybe_restart()
+
+    def _maybe_restart(self) -> None:
+        """Start the script over from the current scene when it finished but the task is unsolved.
+
+        A placed block that slid off the tower leaves the script "done" with nothing left to do; a
+        policy that looks at the scene tries again instead of holding still until the step limit.
+        """
+        if not self.done:
+            self._done_since = None
+            return
+        if self._done_since is None:
+            self._done_since = self._emb.step
+        if (self._restarts >= MAX_RESTARTS or self._emb.step - self._done_since < RESTART_AFTER_STEPS
+                or self._emb.progress().success):
+            return
+        self._restarts += 1
+        home, restarts = self._home, self._restarts
+        self.reset()
+        self._home, self._restarts = home, restarts
 
     def _goal(self, i: int, virtual: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if i >= len(self._waypoints):  # finished: keep commanding the last goals (no sag creep)
@@ -193,11 +215,16 @@ class ScriptedExpert:
         return self._goals[i]
 
     def _reachable(self, arm: str, goal: np.ndarray) -> np.ndarray:
-        """``goal``, or the closest pose the arm can reach when it lies beyond its reach.
+        """``goal`` inside the workspace box, or the closest pose the arm can reach beyond its reach.
 
-        A back-off or carry height near the edge of the ViperX's reach is fine noise-free but a few
-        millimetres of policy noise push it out, and a goal the IK cannot reach is refused forever.
+        A back-off or carry height near the edge of the ViperX's reach (or a carried pose near the
+        box's edge) is fine noise-free, but a few millimetres of policy noise push it out, and a goal
+        the executor refuses is never reached, so the script would stall on it.
         """
+        goal = np.array(goal, float)
+        box = self._emb.spec.workspace_box()
+        if box is not None:
+            goal[:3] = np.clip(goal[:3], box[0] + BOX_MARGIN_M, box[1] - BOX_MARGIN_M)
         chain = self._emb._require_scene().chains[arm]
         res = chain.solve(goal, self._emb.joint_state()[arm], iterations=REACH_ITERATIONS)
         if res.success or res.reached_pose is None:
@@ -249,6 +276,12 @@ class ScriptedExpert:
 REACH_ITERATIONS = 100
 #: How far inside the reachable boundary an unreachable goal is moved.
 REACH_MARGIN_M = 0.01
+#: How far inside the workspace box every goal is kept.
+BOX_MARGIN_M = 0.005
+#: Steps the script waits, finished but with the task unsolved, before it starts over from the scene.
+RESTART_AFTER_STEPS = 15
+#: How many times a finished script starts over.
+MAX_RESTARTS = 2
 
 
 def expert_for(embodiment) -> ScriptedExpert:

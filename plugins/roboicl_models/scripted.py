@@ -4,6 +4,10 @@ It is the offline default so that ``python -m roboicl_core`` runs on a fresh mac
 Its replies go through the same parsing, validation, execution and receipts as a real model's; its
 results are labelled privileged because the expert reads simulator state a VLM never sees.
 Optional noise, drift and latency emulate an imperfect, slow policy for memory and gate studies.
+``noise_kind`` says where the noise enters: ``call`` (default) aims each call's chunk with one
+Gaussian target error of ``noise_m`` per axis, as a VLM misjudges where the object is while writing
+smooth rows; ``target`` gives every row's target its own error; ``row`` adds it to every increment,
+so targets random-walk along the chunk (std ``noise_m * sqrt(k)`` at row k).
 
 With ``attentive`` (on by default when ``noise_m > 0``) it also uses the feedback channel a VLM has,
 exactly as the instructions tell a model to: it reads the receipt of its previous call from the
@@ -28,6 +32,8 @@ from roboicl_core.types import ActCall, ModelReply, Usage
 
 #: Margin kept inside the stated workspace box once a workspace refusal was read (metres).
 WORKSPACE_MARGIN_M = 0.005
+#: How ``noise_m`` enters a chunk (see ``ScriptedModel._noise``).
+NOISE_KINDS = ("row", "target", "call")
 #: Smallest row scale an attentive model falls back to.
 MIN_SCALE = 0.1
 
@@ -37,9 +43,13 @@ class ScriptedModel:
     privileged = True
 
     def __init__(self, noise_m: float = 0.0, drift_m: float = 0.0, latency_s: float = 0.0,
-                 seed: int = 0, attentive: bool | None = None, **_: object) -> None:
+                 seed: int = 0, attentive: bool | None = None, noise_kind: str = "call",
+                 **_: object) -> None:
         if noise_m < 0 or drift_m < 0 or latency_s < 0:
             raise ValueError("model.noise_m, model.drift_m and model.latency_s must be >= 0")
+        if noise_kind not in NOISE_KINDS:
+            raise ValueError(f"model.noise_kind={noise_kind!r}; use one of {', '.join(NOISE_KINDS)}")
+        self.noise_kind = noise_kind
         if attentive is not None and not isinstance(attentive, bool):
             raise ValueError(f"model.attentive={attentive!r}; use true, false or null (on when noise_m > 0)")
         self.attentive = bool(noise_m > 0) if attentive is None else attentive
@@ -79,12 +89,23 @@ class ScriptedModel:
         for i in range(len(spec.arms)):
             sl = spec.arm_slice(i)
             t = rows[:, sl][:, :3]
-            t = t + self._rng.normal(scale=self.noise_m, size=t.shape) + self.drift_m * self._drift_dir
+            t = t + self._noise(t.shape) + self.drift_m * self._drift_dir
             # An imperfect policy still answers inside the published bounds.
             norms = np.linalg.norm(t, axis=1, keepdims=True)
             scale = np.minimum(1.0, (spec.max_translation_m * 0.999) / np.maximum(norms, 1e-12))
             rows[:, sl.start : sl.start + 3] = t * scale
         return rows
+
+    def _noise(self, shape: tuple[int, int]) -> np.ndarray:
+        """Translation noise added to a chunk's increments, by ``noise_kind``."""
+        e = self._rng.normal(scale=self.noise_m, size=shape)
+        if self.noise_kind == "row":  # on every increment: targets random-walk along the chunk
+            return e
+        if self.noise_kind == "target":  # on every row's target: errors do not accumulate
+            return np.diff(e, axis=0, prepend=np.zeros((1, shape[1])))
+        out = np.zeros(shape)  # "call": one target error per call, the rest of the chunk smooth
+        out[0] = e[0]
+        return out
 
     # ---------------------------------------------------------------------------------------------
     # Reading receipts (the same channel a VLM has)
@@ -120,7 +141,7 @@ class ScriptedModel:
             self._keep_inside = True
 
     def _inside(self, rows: np.ndarray) -> np.ndarray:
-        """Rows whose accumulated targets stay inside the stated box (clipping keeps each row's norm)."""
+        """Rows whose accumulated targets stay inside the stated box, each row within the bound."""
         spec = self._info.spec
         box = spec.workspace_box()
         if box is None:
@@ -133,8 +154,13 @@ class ScriptedModel:
             start = np.asarray(state.arms[arm.name].ee_pose[:3], float)
             path = start + np.cumsum(rows[:, sl.start : sl.start + 3], axis=0)
             clipped = np.clip(path, lo, hi)
-            previous = np.vstack([np.clip(start, lo, hi)[None], clipped[:-1]])
-            rows[:, sl.start : sl.start + 3] = clipped - previous
+            # The executor accumulates from the observed pose, which may itself lie outside the box
+            # (pushed by a contact or lag): the first row then steps back inside.
+            previous = np.vstack([start[None], clipped[:-1]])
+            step = clipped - previous
+            norms = np.linalg.norm(step, axis=1, keepdims=True)
+            step *= np.minimum(1.0, spec.max_translation_m * 0.999 / np.maximum(norms, 1e-12))
+            rows[:, sl.start : sl.start + 3] = step
         return rows
 
     def _attend(self, rows: np.ndarray) -> np.ndarray:
