@@ -111,6 +111,13 @@ def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.n
     return arrays
 
 
+def _repair_hint(path: Path) -> str:
+    """The two fixes for a damaged store file: keep its good demonstrations, or start it over."""
+    embodiment, task = path.parent.name, path.stem
+    return (f"Keep its good demonstrations with `python -m roboicl_core record embodiment={embodiment} "
+            f"task={task} +repair=true`, or remove it (`rm '{path}'`) to record again on the next run.")
+
+
 def _demo_names(data: Any) -> list[str]:
     """``demo_N`` group names in index order (other names are ignored)."""
     names = [n for n in data.keys() if n.startswith("demo_") and n[5:].isdigit()]
@@ -158,8 +165,8 @@ class DemoStore:
             f = h5py.File(path, "r")
         except OSError as exc:
             raise DemoStoreError(
-                f"{path} is damaged and cannot be read ({str(exc).splitlines()[0][:160]}); remove it "
-                f"with `rm '{path}'` and the next run records its demonstrations again."
+                f"{path} is damaged and cannot be read ({str(exc).splitlines()[0][:160]}). "
+                f"{_repair_hint(path)}"
             ) from None
         with f:
             yield f
@@ -242,6 +249,50 @@ class DemoStore:
             )
             data.attrs["total"] = int(sum(data[k].attrs["num_samples"] for k in _demo_names(data)))
 
+    def repair(self, embodiment: str, task: str) -> tuple[list[str], list[str]]:
+        """Keep the demonstrations that read back and match their hash; drop the rest, atomically.
+
+        Returns ``(kept, dropped)`` demonstration names (names are kept, so later appends continue
+        past the highest). A file HDF5 cannot open at all is moved aside to ``<file>.damaged``
+        (nothing in it can be trusted) and everything is re-recorded on the next use.
+        """
+        import h5py
+
+        path = self.path(embodiment, task)
+        with self.locked(embodiment, task):
+            if not path.exists():
+                return [], []
+            try:
+                src = h5py.File(path, "r")
+            except OSError:
+                os.replace(path, path.with_name(path.name + ".damaged"))
+                return [], ["(whole file)"]
+            kept, dropped = [], []
+            tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+            try:
+                with src, h5py.File(tmp, "w") as dst:
+                    data = src.get("data")
+                    out = dst.create_group("data")
+                    if data is not None:
+                        for key, value in data.attrs.items():
+                            out.attrs[key] = value
+                        for name in _demo_names(data):
+                            try:
+                                _verified(data[name], path, name)
+                            except (DemoIntegrityError, KeyError, OSError, RuntimeError, TypeError, ValueError):
+                                dropped.append(name)
+                                continue
+                            src.copy(data[name], out, name=name)
+                            kept.append(name)
+                    out.attrs["total"] = int(sum(out[k].attrs["num_samples"] for k in kept))
+                with open(tmp, "rb+") as fh:
+                    os.fsync(fh.fileno())
+                os.replace(tmp, path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+        return kept, dropped
+
     def load(self, embodiment: str, task: str, spec: EmbodimentSpec, count: int | None = None) -> list[Trajectory]:
         """The first ``count`` demonstrations, each checked against its content hash."""
         path = self.path(embodiment, task)
@@ -254,8 +305,8 @@ class DemoStore:
         with self._open(path) as f:
             if "data" not in f:
                 raise DemoStoreError(
-                    f"{path} holds no /data group (not a RoboICL demonstration file); remove it with "
-                    f"`rm '{path}'` and the next run records its demonstrations again."
+                    f"{path} holds no /data group (not a RoboICL demonstration file). "
+                    f"{_repair_hint(path)}"
                 )
             names = _demo_names(f["data"])
             if count is not None and len(names) < count:
@@ -268,13 +319,13 @@ class DemoStore:
                     out.append(_read_demo(f["data"][name], path, name, embodiment, spec))
                 except (KeyError, OSError, TypeError) as exc:
                     raise DemoIntegrityError(
-                        f"{path}:/data/{name} is incomplete or unreadable ({exc}); remove the file with "
-                        f"`rm '{path}'` and the next run records its demonstrations again."
+                        f"{path}:/data/{name} is incomplete or unreadable ({exc}). {_repair_hint(path)}"
                     ) from None
         return out
 
 
-def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentSpec) -> Trajectory:
+def _verified(g: Any, path: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, list[bytes]]]:
+    """One stored demonstration's arrays and frames, checked against its content hash."""
     arrays: dict[str, np.ndarray] = {}
     frames: dict[str, list[bytes]] = {}
 
@@ -296,9 +347,13 @@ def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentS
     if digest != g.attrs["content_sha256"]:
         raise DemoIntegrityError(
             f"{path}:/data/{name} fails its content hash (stored {g.attrs['content_sha256'][:12]}…, "
-            f"computed {digest[:12]}…): the file was modified or corrupted. Delete {path} and record "
-            f"again (it is re-recorded on first use)."
+            f"computed {digest[:12]}…): the file was modified or corrupted. {_repair_hint(path)}"
         )
+    return arrays, frames
+
+
+def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentSpec) -> Trajectory:
+    arrays, frames = _verified(g, path, name)
     n = len(arrays[f"obs/{spec.arms[0].state_prefix}ee_pose"])
     states = [
         RobotState(

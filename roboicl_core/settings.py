@@ -257,7 +257,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         seed=int(cfg.get("seed", 0)),
         image_cap=_int(cfg, "image_cap", 1),
         max_corrections=_int(cfg, "max_corrections", 0),
-        episodes=_int(cfg, "episodes", 1),
+        episodes=_int(cfg, "episodes", 0 if cfg.get("repair") else 1),  # repair alone may record none
         step_limit=step_limit,
         demo_store=str(cfg.get("demo_store")),
         run_dir=str(cfg.get("run_dir", ".")),
@@ -270,8 +270,9 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     )
 
 
-#: Top-level settings read outside this module (TRAIN window rule, `record +append=true`).
-EXTRA_KEYS = frozenset({"window_method", "append"})
+#: Top-level settings read outside this module (TRAIN window rule, `record +append=true`,
+#: `record +repair=true`).
+EXTRA_KEYS = frozenset({"window_method", "append", "repair"})
 
 
 __all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots", "UnknownPluginError"]

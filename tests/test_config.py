@@ -162,3 +162,17 @@ def test_a_full_or_read_only_disk_during_a_run_is_one_line_naming_the_fix(code, 
     with pytest.raises(OSError):  # anything else is a bug and keeps its traceback
         with _user_errors("/runs/x"):
             raise OSError(errno.EBADF, "Bad file descriptor")
+
+
+def test_cli_record_repair_keeps_good_demonstrations_in_one_line(tmp_path):
+    store = tmp_path / "demos"
+    (store / "franka").mkdir(parents=True)
+    path = store / "franka" / "lift.hdf5"
+    path.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\x00" * 64)  # truncated beyond rescue
+    out = _cli("shots=1", "layouts=1", f"demo_store={store}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert "+repair=true" in out.stderr  # the one-line error names the repair command
+    out = _cli("record", "task=lift", "episodes=0", "+repair=true", f"demo_store={store}",
+               f"hydra.run.dir={tmp_path / 'rec'}")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "kept 0 demonstrations, dropped (whole file)" in out.stdout
+    assert path.with_name("lift.hdf5.damaged").exists() and "Traceback" not in out.stderr

@@ -380,3 +380,36 @@ def test_an_unwritable_store_is_one_clear_error(tmp_path):
     blocker.write_text("a file where the store directory should be")
     with pytest.raises(DemoStoreError, match="writable directory"):
         DemoStore(blocker).append(demo(spec, 20), spec)
+
+
+def test_repair_keeps_the_good_demonstrations_and_drops_the_damaged_ones(tmp_path):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    for k in range(3):
+        store.append(demo(spec, 20, k), spec)
+    path = store.path(spec.name, "put_bottles")
+    with h5py.File(path, "a") as f:
+        f["data/demo_1/actions"][0, 0] += 1e-3  # flipped bytes
+        del f["data/demo_2/obs/agentview_jpeg"]  # a deleted dataset
+    with pytest.raises(DemoIntegrityError, match=r"\+repair=true"):
+        store.load(spec.name, "put_bottles", spec)
+    assert store.repair(spec.name, "put_bottles") == (["demo_0"], ["demo_1", "demo_2"])
+    assert [t.source_id for t in store.load(spec.name, "put_bottles", spec)] == ["store-demo-0"]
+    store.append(demo(spec, 20, 3), spec)  # the store appends as before, past the highest kept name
+    with h5py.File(path, "r") as f:
+        assert sorted(f["data"].keys()) == ["demo_0", "demo_1"]
+        assert f["data"].attrs["total"] == sum(f["data"][k].attrs["num_samples"] for k in f["data"])
+        assert "env_args" in f["data"].attrs
+    assert store.repair(spec.name, "put_bottles") == (["demo_0", "demo_1"], [])  # idempotent
+    assert [t.source_id for t in store.load(spec.name, "put_bottles", spec)] == ["store-demo-0", "store-demo-3"]
+
+
+def test_repair_moves_an_unreadable_file_aside_so_the_next_run_records_again(tmp_path):
+    spec = h.franka_spec()
+    store = DemoStore(tmp_path)
+    store.append(demo(spec, 20), spec)
+    path = store.path(spec.name, "put_bottles")
+    path.write_bytes(path.read_bytes()[:100])
+    assert store.repair(spec.name, "put_bottles") == ([], ["(whole file)"])
+    assert not path.exists() and path.with_name(path.name + ".damaged").exists()
+    assert store.count(spec.name, "put_bottles") == 0
