@@ -111,6 +111,20 @@ def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.n
     return arrays
 
 
+@contextlib.contextmanager
+def _replacing(path: Path) -> Iterator[Path]:
+    """A temporary sibling of ``path`` that replaces it atomically (fsynced) when the block succeeds."""
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _repair_hint(path: Path) -> str:
     """The two fixes for a damaged store file: keep its good demonstrations, or start it over."""
     embodiment, task = path.parent.name, path.stem
@@ -205,19 +219,13 @@ class DemoStore:
         digest = content_sha256(arrays, traj.frames, hashed)
         for stale in path.parent.glob(f"{path.name}.tmp-*"):  # left by a killed append (we hold the lock)
             stale.unlink(missing_ok=True)
-        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
         if path.exists():
             with self._open(path):  # a damaged file is reported, not copied
                 pass
-            shutil.copyfile(path, tmp)
-        try:
+        with _replacing(path) as tmp:
+            if path.exists():
+                shutil.copyfile(path, tmp)
             self._write_demo(h5py, tmp, traj, spec, arrays, digest, provenance)
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
         return digest
 
     @staticmethod
@@ -268,29 +276,21 @@ class DemoStore:
                 os.replace(path, path.with_name(path.name + ".damaged"))
                 return [], ["(whole file)"]
             kept, dropped = [], []
-            tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-            try:
-                with src, h5py.File(tmp, "w") as dst:
-                    data = src.get("data")
-                    out = dst.create_group("data")
-                    if data is not None:
-                        for key, value in data.attrs.items():
-                            out.attrs[key] = value
-                        for name in _demo_names(data):
-                            try:
-                                _verified(data[name], path, name)
-                            except (DemoIntegrityError, KeyError, OSError, RuntimeError, TypeError, ValueError):
-                                dropped.append(name)
-                                continue
-                            src.copy(data[name], out, name=name)
-                            kept.append(name)
-                    out.attrs["total"] = int(sum(out[k].attrs["num_samples"] for k in kept))
-                with open(tmp, "rb+") as fh:
-                    os.fsync(fh.fileno())
-                os.replace(tmp, path)
-            except BaseException:
-                tmp.unlink(missing_ok=True)
-                raise
+            with _replacing(path) as tmp, src, h5py.File(tmp, "w") as dst:
+                data = src.get("data")
+                out = dst.create_group("data")
+                if data is not None:
+                    for key, value in data.attrs.items():
+                        out.attrs[key] = value
+                    for name in _demo_names(data):
+                        try:
+                            _verified(data[name], path, name)
+                        except (DemoIntegrityError, KeyError, OSError, RuntimeError, TypeError, ValueError):
+                            dropped.append(name)
+                            continue
+                        src.copy(data[name], out, name=name)
+                        kept.append(name)
+                out.attrs["total"] = int(sum(out[k].attrs["num_samples"] for k in kept))
         return kept, dropped
 
     def load(self, embodiment: str, task: str, spec: EmbodimentSpec, count: int | None = None) -> list[Trajectory]:
