@@ -57,7 +57,7 @@ def main() -> None:
     tables = {n: per_task(rows) for n, rows in runs.items()}
     tag = " / ".join(f"{n * 1000:g} mm" for n in levels)
     print(f"{args.embodiment}, tasks=all, layouts={args.layouts}, noise_kind={args.kind}; columns: {tag}\n")
-    print(f"| task | score | calls / episode | input tokens (M/ep) | worst calls vs twin |")
+    print("| task | score | calls / episode | input tokens (M/ep) | worst calls vs twin |")
     print("|---|---|---|---|---|")
     for task in tables[0.0]:
         worst = []

@@ -47,6 +47,13 @@ def check_before_start(settings: RunSettings) -> None:
     for task in settings.tasks:
         step_limit = settings.step_limit_for(task)
         horizon = resolve_horizon(settings.horizon, step_limit)
+        if settings.shots and not settings.blocks_auto and settings.blocks_per_demo * horizon > task.step_limit:
+            raise ConfigError(
+                f"blocks_per_demo={settings.blocks_per_demo} windows of horizon={horizon} need "
+                f"{settings.blocks_per_demo * horizon} demonstration steps, but {task.name}'s demonstrations "
+                f"end by its step limit of {task.step_limit}; lower blocks_per_demo or horizon "
+                f"(blocks_per_demo=auto takes what each demonstration holds)."
+            )
         max_shown = selector.max_shown(settings.memory_slots)
         unbounded = max_shown is None
         if unbounded:  # one shown interaction per nominal chunk

@@ -176,3 +176,13 @@ def test_cli_record_repair_keeps_good_demonstrations_in_one_line(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "kept 0 demonstrations, dropped (whole file)" in out.stdout
     assert path.with_name("lift.hdf5.damaged").exists() and "Traceback" not in out.stderr
+
+
+def test_windows_longer_than_any_demonstration_are_refused_before_recording(tmp_path):
+    store = tmp_path / "demos"
+    out = _cli("shots=1", "blocks_per_demo=12", "horizon=50", "layouts=1", f"demo_store={store}",
+               f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    (line,) = out.stderr.strip().splitlines()
+    assert line.startswith("roboicl: error: blocks_per_demo=12 windows of horizon=50 need 600") and "lower" in line
+    assert not store.exists()  # nothing was recorded
