@@ -57,6 +57,10 @@ class Waypoint:
     retry: str | None = None
     aliases: tuple[str, ...] = ()
     """Other labels ``retry`` may name this waypoint by (the parts of a merged waypoint)."""
+    skip_when: Callable[[World], bool] | None = None
+    """Reached with this true, the script passes over this waypoint and the next ``skip - 1``
+    (a recovery sequence that only runs when a ``retry`` jumps to it)."""
+    skip: int = 1
 
 
 # --------------------------------------------------------------------------------------------------
@@ -162,6 +166,7 @@ class ScriptedExpert:
         if self._trace and executed > 0:
             self._idx, self._settle = self._trace[min(executed, len(self._trace) - 1)]
         w = self._emb.world
+        self._idx = self._skipped(self._idx)
         while not self.done:
             wp = self._waypoints[self._idx]
             if wp.check is None or wp.check(w) or self._retries >= MAX_RETRIES:
@@ -174,6 +179,16 @@ class ScriptedExpert:
             if wp.retry is None:
                 break
         self._maybe_restart()
+
+    def _skipped(self, idx: int) -> int:
+        """``idx``, or past the waypoints a ``skip_when`` that holds now passes over."""
+        w = self._emb.world
+        while idx < len(self._waypoints):
+            wp = self._waypoints[idx]
+            if wp.skip_when is None or not wp.skip_when(w):
+                return idx
+            idx += wp.skip
+        return idx
 
     def _maybe_restart(self) -> None:
         """Start the script over from the current scene when it finished but the task is unsolved.
@@ -259,7 +274,7 @@ class ScriptedExpert:
                     reached &= at_goal
                 if reached and not finished:
                     if settle >= wp.settle:
-                        idx, settle = idx + 1, 0
+                        idx, settle = self._skipped(idx + 1), 0
                     else:
                         settle += 1
             for a, arm in enumerate(ARMS):

@@ -12,6 +12,7 @@ begins (or at every call for ``track`` waypoints).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -115,6 +116,12 @@ def place(arm: str, obj: str, dest: Callable[[World], np.ndarray], *, clearance:
         Waypoint(f"{tag}: back off", {arm: lambda w, prev: with_z(prev, prev[2] + retreat)},
                  {arm: OPEN}, speed=SLOW),
     ]
+
+
+def recovery(waypoints: list[Waypoint], unneeded: Callable[[World], bool]) -> list[Waypoint]:
+    """``waypoints`` as a sequence the script passes over while ``unneeded`` holds (a retry target)."""
+    first = waypoints[0]
+    return [replace(first, skip_when=unneeded, skip=len(waypoints)), *waypoints[1:]]
 
 
 def park(arm: str, home: np.ndarray, tag: str | None = None) -> Waypoint:
@@ -310,8 +317,13 @@ def script_swap(w: World, lay: Layout) -> list[Waypoint]:
     return out
 
 
+#: Fingertip height above a cup's top when grasping its knob (m): high enough that a policy a few
+#: millimetres low still closes on the knob instead of pressing on the cup.
+KNOB_GRASP_Z = 0.010
+
+
 def _cup_moves(arm: str, cup: str, block: str) -> list[Waypoint]:
-    knob_tip = lambda w: w.bottom_z(cup) + 2 * w.objects[cup].rest_height + 0.004  # noqa: E731
+    knob_tip = lambda w: w.bottom_z(cup) + 2 * w.objects[cup].rest_height + KNOB_GRASP_Z  # noqa: E731
     grasp = pick(arm, cup, tip_z=knob_tip, period=None, lift_z=0.26, tag=f"{arm} picks {cup}")
 
     def over(w: World) -> np.ndarray:
@@ -331,7 +343,7 @@ def script_cover(w: World, lay: Layout) -> list[Waypoint]:
     cup = f"cup_{slot}"
     arm = "right" if COVER_SLOTS_X[slot] > 0 else "left"
     other = "left" if arm == "right" else "right"
-    knob_tip = lambda w: w.bottom_z(cup) + 2 * w.objects[cup].rest_height + 0.004  # noqa: E731
+    knob_tip = lambda w: w.bottom_z(cup) + 2 * w.objects[cup].rest_height + KNOB_GRASP_Z  # noqa: E731
     reveal = pick(arm, cup, tip_z=knob_tip, period=None, lift_z=0.30, tag=f"{arm} lifts {cup}")
     return [*first, park("right", home["right"]), *second, park(other, home[other]), *reveal]
 
@@ -385,20 +397,35 @@ def script_peg(w: World, lay: Layout) -> list[Waypoint]:
         q = aligned_topdown("right", "peg", lambda w: 0.0, math.pi)(w)
         return carried_pose(w, "right", "peg", meet_socket + [hx + peg_half + 0.08, 0.0, 0.0], q)
 
-    both = lambda w: w.in_hand("left", "socket") and w.in_hand("right", "peg")  # noqa: E731
+    both = lambda w: w.holds("left", "socket") and w.holds("right", "peg")  # noqa: E731
+    # A peg that jams against the mouth can slip out of the hand: it is picked again on its own
+    # (the socket stays held), then brought back (a recovery the normal flow passes over).
+    regrasp = recovery(pick("right", "peg", tip_z=block_tip_z("peg", 0.005), period=math.pi,
+                            face_offset=math.pi / 2, axis_offset=peg_end, lift_z=0.24,
+                            tag="right picks the peg again"),
+                       lambda w: w.holds("right", "peg"))
     return [
         *grasp,
+        *regrasp,
         # The socket goes first; the peg waits to its right so that it comes in along the bore.
         Waypoint("bring the socket to the middle, the peg beside it",
                  {"left": socket_goal, "right": peg_staging}, {"left": CLOSED, "right": CLOSED},
                  track=True, check=both, retry=grasp[0].label),
         Waypoint("hold the peg in front of the socket", {"right": peg_goal(-0.03)},
-                 {"left": CLOSED, "right": CLOSED}, speed=SLOW, track=True, check=both),
+                 {"left": CLOSED, "right": CLOSED}, speed=SLOW, track=True, check=both,
+                 retry=regrasp[0].label),
         Waypoint("line the peg up with the socket's mouth", {"right": peg_goal(-0.005)},
-                 {"left": CLOSED, "right": CLOSED}, speed=SLOW / 2, track=True, settle=4, check=both),
+                 {"left": CLOSED, "right": CLOSED}, speed=SLOW / 2, track=True, settle=4, check=both,
+                 retry=regrasp[0].label),
         Waypoint("push the peg into the socket", {"right": peg_goal(0.045)},
-                 {"left": CLOSED, "right": CLOSED}, speed=SLOW / 2, track=True, settle=6, check=both),
+                 {"left": CLOSED, "right": CLOSED}, speed=SLOW / 2, track=True, settle=6, check=both,
+                 retry=regrasp[0].label),
     ]
+
+
+#: How far above its support a stacked block is released (m): pressed onto the block below, a block
+#: lowered a few millimetres too far tips off it; dropped from 1 cm it lands flat.
+STACK_DROP = 0.01
 
 
 def script_tower(w: World, lay: Layout) -> list[Waypoint]:
@@ -407,11 +434,16 @@ def script_tower(w: World, lay: Layout) -> list[Waypoint]:
     grasp_b = pick("right", "blue_block", tip_z=block_tip_z("blue_block", 0.005), lift_z=0.26)
     place_g = place("left", "green_block", on_top_of("red_block", "green_block"),
                     quat=aligned_topdown("left", "green_block", lambda w: w.yaw("red_block"), math.pi / 2),
-                    retry=grasp_g[0].label)
+                    drop=STACK_DROP, retry=grasp_g[0].label)
+    # The blue pick runs beside the green one; if the block slips out while the right arm waits,
+    # it is picked again on its own (a recovery the normal flow passes over).
+    regrasp_b = recovery(pick("right", "blue_block", tip_z=block_tip_z("blue_block", 0.005), lift_z=0.26,
+                              tag="right picks blue_block again"),
+                         lambda w: w.holds("right", "blue_block"))
     place_b = place("right", "blue_block", on_top_of("green_block", "blue_block"),
                     quat=aligned_topdown("right", "blue_block", lambda w: w.yaw("green_block"), math.pi / 2),
-                    retry=None)
-    return [*zip_scripts(grasp_g, grasp_b), *place_g, park("left", home["left"]), *place_b,
+                    drop=STACK_DROP, retry=regrasp_b[0].label)
+    return [*zip_scripts(grasp_g, grasp_b), *place_g, park("left", home["left"]), *regrasp_b, *place_b,
             park("right", home["right"])]
 
 
