@@ -232,3 +232,29 @@ def test_expert_reaches_the_final_stage_on_most_layouts(emb, task):
     results = [run_expert(emb, spec, layout) for layout in range(5)]
     solved = [r.layout for r in results if r.progress.success]
     assert len(solved) >= 4, [(r.layout, r.progress.stages, r.events[:2]) for r in results]
+
+
+def test_a_recovery_sequence_is_passed_over_unless_a_retry_needs_it():
+    from types import SimpleNamespace
+
+    from roboicl_bimanual.expert import ScriptedExpert, Waypoint
+    from roboicl_bimanual.scripts import recovery
+
+    state = {"held": True}
+    world = SimpleNamespace(ee_pose=lambda arm: np.zeros(7))
+    emb = SimpleNamespace(world=world, layout=None, step=0)
+    hold = {"right": lambda w, prev: prev}
+    script = lambda w, lay: [  # noqa: E731
+        Waypoint("pick", hold),
+        *recovery([Waypoint("pick again: approach", hold), Waypoint("pick again: close", hold)],
+                  lambda w: state["held"]),
+        Waypoint("place", hold, check=lambda w: state["held"], retry="pick again: approach"),
+    ]
+    expert = ScriptedExpert(emb, script)
+    assert expert._skipped(1) == 3  # held: straight from the pick to the place
+    state["held"] = False
+    assert expert._skipped(1) == 1  # dropped: the recovery runs
+    assert expert._skipped(2) == 2  # only its first waypoint decides
+    expert._idx = 3
+    expert._sync()  # the place's check fails: its retry jumps into the recovery
+    assert expert._idx == 1
