@@ -40,11 +40,14 @@ class BudgetStop(SystemExit):
 def check_before_start(settings: RunSettings) -> None:
     """Everything that can be refused from the config alone, before a simulator or model starts."""
     from .horizon import resolve_horizon
-    from .memory import live_image_bound
-    from .requests import check_image_budget
+    from .memory import fit_to_images, live_image_bound
+    from .requests import check_image_budget, train_images
 
-    selector = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
+    base = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
     for task in settings.tasks:
+        terminal = settings.shots if task.terminal_fallback else 0
+        selector = fit_to_images(
+            base, settings.image_cap - train_images(settings.shots, settings.blocks_per_demo, terminal))
         step_limit = settings.step_limit_for(task)
         horizon = resolve_horizon(settings.horizon, step_limit)
         if settings.shots and not settings.blocks_auto and settings.blocks_per_demo * horizon > task.step_limit:
@@ -63,7 +66,7 @@ def check_before_start(settings: RunSettings) -> None:
             blocks_per_demo=settings.blocks_per_demo,
             slots=settings.memory_slots,
             image_cap=settings.image_cap,
-            terminal_observations=settings.shots if task.terminal_fallback else 0,
+            terminal_observations=terminal,
             max_shown=max_shown,
             selector=settings.memory,
             unbounded=unbounded,

@@ -135,6 +135,14 @@ class MemorySelector(Protocol):
         """Upper bound on interactions shown in full (``None``: unbounded)."""
 
 
+@runtime_checkable
+class ImageBudgeted(Protocol):
+    """A selector that shapes its selection to the LIVE images a request has room for."""
+
+    def with_image_budget(self, images: int) -> MemorySelector:
+        """This selector, never showing more than ``images`` LIVE observation images."""
+
+
 @dataclass
 class GateContext:
     """Everything a gate may judge from: proprioception, tracking and the plan; never RGB."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Sequence
 
-from .contracts import MemorySelection, MemorySelector
+from .contracts import ImageBudgeted, MemorySelection, MemorySelector
 from .types import Interaction
 
 
@@ -56,6 +56,17 @@ def _latest(interactions: Sequence[Interaction], current_step: int) -> int | Non
     return None
 
 
+def _anchor_holders(interactions: Sequence[Interaction], max_steps: int, slots: int) -> set[int]:
+    """Indices of the chunks holding the anchors (the first chunk that holds each)."""
+    held: set[int] = set()
+    for a in anchor_schedule(max_steps, slots):
+        for j, it in enumerate(interactions):
+            if (it.start_step < a <= it.end_step) or (a == 0 and it.start_step == 0):
+                held.add(j)
+                break
+    return held
+
+
 class AnchoredSelector:
     """B−1 fixed temporal anchors plus the latest interaction (deduplicated).
 
@@ -71,13 +82,7 @@ class AnchoredSelector:
         self, interactions: Sequence[Interaction], current_step: int, max_steps: int, slots: int
     ) -> MemorySelection:
         check_committed(interactions)
-        anchors = anchor_schedule(max_steps, slots)
-        held: set[int] = set()
-        for a in anchors:
-            for j, it in enumerate(interactions):
-                if (it.start_step < a <= it.end_step) or (a == 0 and it.start_step == 0):
-                    held.add(j)
-                    break
+        held = _anchor_holders(interactions, max_steps, slots)
         shown = set(held)
         latest = _latest(interactions, current_step)
         if latest is not None:
@@ -92,6 +97,21 @@ class AnchoredSelector:
         return 2 * slots
 
 
+def shown_images(interactions: Sequence[Interaction], shown: Sequence[int], current_step: int) -> int:
+    """LIVE observation images of a selection, as the request builder lays it out.
+
+    Each shown interaction shows its start and end observation; an observation equal to the one
+    just shown (adjacent chunks) is not repeated, and the current observation closes the request.
+    """
+    images, last = 0, None
+    for j in sorted(shown):
+        it = interactions[j]
+        for step in (it.start_step, it.end_step):
+            if step != last:
+                images, last = images + 1, step
+    return images + (current_step != last)
+
+
 class AnchoredAppendSelector:
     """The paper's B−1 anchors plus an append-only tail, so consecutive requests share their prefix.
 
@@ -99,19 +119,24 @@ class AnchoredAppendSelector:
     request differs from the one before it right after the last anchor and a provider's prompt
     cache stops there. Here the interactions after the last compaction stay in full, in order: the
     next request is the previous one plus the new interaction, a byte prefix a provider reuses.
-    Every ``tail`` interactions (by index; default B) the tail compacts: the interactions before
-    the newest one are folded into a gap, as ``anchored`` would. Anchors are held exactly as in
-    ``anchored`` and are the only ``stable`` (cache-marked) interactions. A tail costs its chunks'
-    endpoints in images (``tail + 1``, adjacent chunks share one), so with the image cap a smaller B
-    or ``memory.tail`` may be needed; a configuration that cannot fit is refused before it runs.
+    The tail compacts (the interactions before the newest are folded into a gap, as ``anchored``
+    would) when it would exceed ``tail`` interactions (default B) or, once the request builder has
+    told it the LIVE images a request has room for (``with_image_budget``), when showing it would
+    exceed them. Anchors are held exactly as in ``anchored`` and are the only ``stable``
+    (cache-marked) interactions, so at the compacted layout it needs no more images than
+    ``anchored``. The tail start is recomputed from the interactions alone (a pure function).
     """
 
     name = "anchored_append"
 
-    def __init__(self, tail: int | None = None) -> None:
+    def __init__(self, tail: int | None = None, images: int | None = None) -> None:
         if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 1):
             raise ValueError(f"memory.tail={tail!r} is not valid; use a whole number >= 1 or null (= B)")
         self.tail = tail
+        self.images = images
+
+    def with_image_budget(self, images: int) -> AnchoredAppendSelector:
+        return AnchoredAppendSelector(self.tail, images=int(images))
 
     def _length(self, slots: int) -> int:
         return max(1, int(self.tail if self.tail is not None else slots))
@@ -124,7 +149,15 @@ class AnchoredAppendSelector:
         if latest is None:
             return anchored
         length = self._length(slots)
-        start = (latest // length) * length
+        holders = sorted(_anchor_holders(interactions, max_steps, slots))
+        start = 0
+        for j in range(1, latest + 1):  # replay the compactions: where the tail at j would start
+            if j - start + 1 > length:
+                start = j
+            elif self.images is not None:  # the request right after j committed, had it kept the tail
+                shown = {h for h in holders if h <= j} | set(range(start, j + 1))
+                if shown_images(interactions, tuple(shown), interactions[j].end_step) > self.images:
+                    start = j
         shown = set(anchored.shown) | set(range(start, latest + 1))
         return MemorySelection(shown=tuple(sorted(shown)), stable=anchored.stable)
 
@@ -132,8 +165,14 @@ class AnchoredAppendSelector:
         return max(0, slots - 1) + self._length(slots)
 
     def max_images(self, slots: int) -> int:
-        """Anchors two images each; the contiguous tail its chunks plus one (shared endpoints)."""
-        return 2 * max(0, slots - 1) + self._length(slots) + 1
+        """Anchors two images each; the contiguous tail its chunks plus one (shared endpoints).
+
+        With an image budget the tail compacts before exceeding it, down to ``anchored``'s layout.
+        """
+        unbudgeted = 2 * max(0, slots - 1) + self._length(slots) + 1
+        if self.images is None:
+            return unbudgeted
+        return min(unbudgeted, max(2 * slots, self.images))
 
 
 class FirstRecentSelector:
@@ -221,6 +260,11 @@ SELECTORS: dict[str, Callable[..., MemorySelector]] = {
 }
 
 
+def fit_to_images(selector: MemorySelector, live_images: int) -> MemorySelector:
+    """``selector`` told how many LIVE images a request has room for, when it can use that."""
+    return selector.with_image_budget(live_images) if isinstance(selector, ImageBudgeted) else selector
+
+
 def live_image_bound(selector: MemorySelector, slots: int, nominal_chunks: int) -> int:
     """Worst-case LIVE observation images a selector can put in one request.
 
@@ -247,5 +291,7 @@ __all__ = [
     "NoMemorySelector",
     "anchor_schedule",
     "check_committed",
+    "fit_to_images",
     "live_image_bound",
+    "shown_images",
 ]

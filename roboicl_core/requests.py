@@ -55,7 +55,7 @@ from .grammar import (
     unrecorded_entry,
 )
 from .images import ImageCache, camera_offsets, mosaic_size
-from .memory import check_committed, live_image_bound
+from .memory import check_committed, fit_to_images, live_image_bound
 from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Observation, TaskSpec
 
 
@@ -459,6 +459,11 @@ def _check_total(
     )
 
 
+def train_images(shots: int, blocks_per_demo: int, terminal_observations: int = 0) -> int:
+    """Worst-case TRAIN images: two per window (start and result) plus terminal observations."""
+    return 2 * shots * blocks_per_demo + terminal_observations if shots else 0
+
+
 def check_image_budget(
     *,
     shots: int,
@@ -479,7 +484,7 @@ def check_image_budget(
     own worst case (``memory.live_image_bound``: adjacent chunks share an endpoint image) and
     replaces ``2·max_shown``. Returns the worst-case image count.
     """
-    train = 2 * shots * blocks_per_demo + terminal_observations if shots else 0
+    train = train_images(shots, blocks_per_demo, terminal_observations)
     live = live_images if live_images is not None else (1 if max_shown is None else max(1, 2 * max_shown))
     _check_total(
         train=train, terminal=terminal_observations if shots else 0, live=live, cap=image_cap,
@@ -562,6 +567,7 @@ class RequestBuilder:
         self.prefix_images = sum(
             1 for m in self.prefix if isinstance(m, UserMessage) for p in m.parts if isinstance(p, ImagePart)
         )
+        self.selector = fit_to_images(self.selector, self.image_cap - self.prefix_images)
         canonical = {
             "instructions": self.instructions,
             "tool": self.tool,

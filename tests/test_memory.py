@@ -212,3 +212,28 @@ def test_anchored_append_extends_the_previous_request_between_compactions():
     assert full_prefix >= 0.75 * (len(requests) - 1)
     with pytest.raises(ValueError, match="memory.tail"):
         AnchoredAppendSelector(tail=0)
+
+
+def test_anchored_append_compacts_to_fit_the_live_image_room_and_stays_append_only_between():
+    from roboicl_core.memory import AnchoredAppendSelector, fit_to_images, shown_images
+    from roboicl_core.prompt_cache import request_fingerprint, shared_prefix_tokens
+
+    spec = h.bimanual_spec()
+    its = h.chain(spec, list(range(0, 700, 15)))
+    b = builder(spec, AnchoredAppendSelector(tail=20), 5, max_steps=700)
+    b.selector = fit_to_images(AnchoredAppendSelector(tail=20), 12)  # room for 12 LIVE images
+    assert b.selector.max_images(5) == 12 and AnchoredSelector().max_images(5) == 10
+    requests = [b.build(its[: n + 1], its[n].end_observation, []) for n in range(len(its))]
+    appended = compactions = 0
+    for n in range(1, len(requests)):
+        sel = b.selector.select(its[: n + 1], its[n].end_step, 700, 5)
+        assert shown_images(its, sel.shown, its[n].end_step) <= 12 == b.selector.images
+        assert len(live_steps(requests[n])) == shown_images(its, sel.shown, its[n].end_step)
+        assert sel == b.selector.select(its[: n + 1], its[n].end_step, 700, 5)  # a pure function
+        prev, new = request_fingerprint(requests[n - 1]), request_fingerprint(requests[n])
+        if shared_prefix_tokens(prev, new) >= sum(t for _, t in prev) - sum(t for _, t in prev[-2:]):
+            appended += 1
+        else:
+            compactions += 1
+    assert appended > 2 * compactions > 0  # mostly appends; compacting only when the room runs out
+    assert fit_to_images(AnchoredSelector(), 12).max_images(5) == 10  # other selectors are untouched
