@@ -77,6 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     from hydra_plugins.roboicl_searchpath import register as register_searchpath
 
     register_searchpath()
+    from .preflight import preflight
+
+    problem = preflight(command, args)
+    if problem is not None:
+        from .artifacts import redact_text
+
+        print(f"roboicl: error: {redact_text(problem)}", file=sys.stderr)
+        return 2
     sys.argv = [sys.argv[0], *([f"command={command}"] if command != "run" else []), *args]
     hydra_entry()
     return 0

@@ -33,6 +33,7 @@ from .geometry import accumulate_pose, pose_delta
 from .grammar import act_arguments, command_json, ledger_sha256, tracking_json
 from .images import EncodedImage, ImageCache
 from .types import (
+    WINDOW_METHODS,
     ArmCommand,
     CameraCalibration,
     EmbodimentSpec,
@@ -45,7 +46,7 @@ from .types import (
 BOUND_TOLERANCE = 1e-6
 ROW_DECIMALS = 6
 
-METHODS = ("uniform", "terminal_fallback", "gripper_events")
+METHODS = WINDOW_METHODS
 
 
 class WindowSelectionError(ValueError):

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 from .budget import KNOBS as BUDGET_KNOBS, Budget
 from .horizon import resolve_horizon
 from .plugins import Registry, UnknownPluginError
-from .types import TaskSpec
+from .types import WINDOW_METHODS, TaskSpec
 
 MAX_HORIZON = 50
 """Largest H the act tool schema accepts (rows per call)."""
@@ -198,7 +198,20 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
             raise ConfigError(f"layouts={layouts_cfg} is not valid; use a count >= 1 or a list like [0,3].")
         layouts = tuple(range(layouts_cfg))
     else:
-        layouts = tuple(int(x) for x in layouts_cfg)
+        layouts = tuple(layouts_cfg)
+        if not layouts or any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in layouts):
+            raise ConfigError(f"layouts={list(layouts)} is not valid; list layout indices >= 0, like [0,3].")
+    seed = cfg.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed={seed!r} is not valid; set seed to an integer >= 0.")
+    video = cfg.get("video", True)
+    if not isinstance(video, bool):
+        raise ConfigError(f"video={video!r} is not valid; use video=true or video=false.")
+    method = cfg.get("window_method")
+    if method is not None and method not in WINDOW_METHODS:
+        close = difflib.get_close_matches(str(method), WINDOW_METHODS, n=1)
+        raise ConfigError(f"window_method={method!r} is not valid; use one of {', '.join(WINDOW_METHODS)}"
+                          + (f" (did you mean window_method={close[0]}?)" if close else "") + ".")
 
     step_limit = cfg.get("step_limit")
     if step_limit is not None and (not isinstance(step_limit, int) or step_limit < 1):
@@ -254,14 +267,14 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         memory_slots=slots,
         horizon=horizon if horizon is not None else "auto",
         layouts=layouts,
-        seed=int(cfg.get("seed", 0)),
+        seed=seed,
         image_cap=_int(cfg, "image_cap", 1),
         max_corrections=_int(cfg, "max_corrections", 0),
         episodes=_int(cfg, "episodes", 0 if cfg.get("repair") else 1),  # repair alone may record none
         step_limit=step_limit,
         demo_store=str(cfg.get("demo_store")),
         run_dir=str(cfg.get("run_dir", ".")),
-        video=bool(cfg.get("video", True)),
+        video=video,
         extra={k: v for k, v in cfg.items() if k not in known},
         plan_rows=plan_rows,
         max_reused_segments=max_reused,

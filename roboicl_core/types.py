@@ -25,6 +25,8 @@ import numpy as np
 ARM_ACTION_WIDTH = 7
 
 TASK_CATEGORIES: tuple[str, ...] = ("Open", "Memory", "Precision", "Long-Horizon")
+#: TRAIN window selection rules (``window_method=...``; see ``demos.select_windows``).
+WINDOW_METHODS: tuple[str, ...] = ("uniform", "terminal_fallback", "gripper_events")
 
 
 # --------------------------------------------------------------------------------------------------
