@@ -15,21 +15,26 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from .budget import Budget
 from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
-from .execution import ExecutionResult, Executor, is_utf8_text, parse_act, refusal_summary
+from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
 from .gates import NoGate
-from .grammar import command_json, ledger_sha256
 from .horizon import resolve_horizon
+from .receipts import (
+    gate_vote,
+    merge_segments,
+    no_call_notice,
+    notice_json,
+    replayable,
+    safety_hold_notice,
+)
 from .requests import Request, RequestBuilder
 from .types import (
     ActCall,
     ActionChunk,
-    ExecutionReceipt,
     Exchange,
-    GateJudgment,
     Interaction,
     InvalidActionReceipt,
     ModelReply,
@@ -128,120 +133,338 @@ class EpisodeResult:
     """The knob that ended the episode (``budget.max_calls``, ...); ``None`` unless a budget did."""
 
 
-#: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).
-VOTE_REASON_CHARS = 200
+class PlanReuse:
+    """The further segments of one plan that a gate approves (``plan_rows`` above H).
 
-
-def _vote(step: int, judgment: GateJudgment) -> dict[str, Any]:
-    return {
-        "step": step,
-        "approve": bool(judgment.approve),
-        "probability": round(float(judgment.probability), 4),
-        "reason": str(judgment.reason)[:VOTE_REASON_CHARS],
-    }
-
-
-def _merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequence[int],
-                    predicted: int, reused: int, votes: list[dict[str, Any]]) -> ExecutionResult:
-    """One receipt for a plan executed in several segments, as if it were one chunk.
-
-    Row indices in controller events are shifted to the plan's rows, so the model reads them
-    against the act call it sent.
+    After each full, event-free segment the gate judges from proprioception, tracking and the
+    plan note whether the next H rows may run without a model call; approved segments and the
+    first one merge into one receipt. ``gate=none`` (or P = H) is never consulted.
     """
-    if len(segments) == 1 and not votes:
-        return segments[0]
-    first, last = segments[0], segments[-1]
-    steps = [s for seg in segments for s in seg.steps]
-    events: list[dict[str, Any]] = []
-    for seg, offset in zip(segments, offsets):
-        for event in seg.receipt.controller_events or []:
-            event = dict(event)
-            if offset and isinstance(event.get("action_index"), int):
-                event["action_index"] += offset
-            events.append(event)
-    ledger = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
-    start = first.receipt.start_step
-    receipt = ExecutionReceipt(
-        start_step=start,
-        end_step=start + len(steps),
-        predicted_steps=predicted,
-        dispatched_steps=sum(seg.receipt.dispatched_steps for seg in segments),
-        executed_steps=len(steps),
-        ledger_sha256=ledger_sha256(ledger),
-        last_submitted_command=ledger[-1]["command"] if ledger else {},
-        latest_tracking=steps[-1].tracking if steps else {},
-        controller_events=events,
-        sampled_steps=[start + len(steps)],
-        terminal=False,
-        reused_steps=reused,
-        gate_votes=votes,
-    )
-    return ExecutionResult(receipt=receipt, observation=last.observation, steps=steps,
-                           interrupted=last.interrupted, rejected=last.rejected, terminal=last.terminal)
+
+    def __init__(self, gate: Gate | None, executor: Executor, spec: Any, horizon: int, plan_rows: int,
+                 step_limit: int, max_segments: int | None, recorder: EpisodeRecorder,
+                 should_stop: Callable[[int], bool]) -> None:
+        self.gate = gate
+        self.consult = gate is not None and not isinstance(gate, NoGate) and plan_rows > horizon
+        self.executor, self.spec, self.recorder, self.should_stop = executor, spec, recorder, should_stop
+        self.horizon, self.plan_rows, self.step_limit, self.max_segments = (
+            horizon, plan_rows, step_limit, max_segments)
+        self.reused_steps = self.calls = self.approvals = 0
+        self.seconds = 0.0
+        self.usage = Usage()
+
+    def reusable(self, seg: ExecutionResult) -> bool:
+        """A segment after which the gate may be asked: full, event-free, episode not over."""
+        r = seg.receipt
+        return (
+            r.executed_steps == self.horizon
+            and r.dispatched_steps == self.horizon
+            and not r.controller_events
+            and not (seg.interrupted or seg.rejected or seg.terminal)
+            and seg.observation.step < self.step_limit
+        )
+
+    def _context(self, chunk: ActionChunk, first: ExecutionResult, seg: ExecutionResult, offset: int,
+                 segment_index: int, reused: int) -> GateContext:
+        return GateContext(
+            state=seg.observation.state,
+            latest_tracking=seg.receipt.latest_tracking,
+            controller_events=list(seg.receipt.controller_events or []),
+            execution_note=chunk.note,
+            remaining_rows=chunk.rows[offset:].copy(),
+            segment_length=self.horizon,
+            executed_rows=chunk.rows[:offset].copy(),
+            step=seg.observation.step,
+            step_limit=self.step_limit,
+            extra={
+                "arm_names": self.spec.arm_names,
+                "plan_rows": self.plan_rows,
+                "segment_index": segment_index,
+                "reused_steps": reused,
+                "plan_start_step": first.receipt.start_step,
+                "max_translation_m": self.spec.max_translation_m,
+                "max_rotation_rad": self.spec.max_rotation_rad,
+                "segment_tracking": [s.tracking for s in seg.steps],
+            },
+        )
+
+    def _more(self, segments: list[ExecutionResult], offset: int) -> bool:
+        cap = self.max_segments
+        return (self.consult and offset < self.plan_rows and self.reusable(segments[-1])
+                and (cap is None or len(segments) - 1 < cap))
+
+    def run(self, chunk: ActionChunk, first: ExecutionResult, index: int) -> ExecutionResult:
+        """Ask the gate after each reusable segment; run approved segments from the same plan."""
+        segments, offsets = [first], [0]
+        votes: list[dict[str, Any]] = []
+        offset, reused = first.receipt.executed_steps, 0
+        while self._more(segments, offset):
+            seg = segments[-1]
+            assert self.gate is not None
+            g0 = time.perf_counter()
+            judgment = self.gate.judge(self._context(chunk, first, seg, offset, len(segments), reused))
+            self.seconds += time.perf_counter() - g0
+            self.calls += 1
+            if judgment.usage is not None:
+                self.usage += judgment.usage
+            vote = gate_vote(seg.observation.step, judgment)
+            votes.append(vote)
+            self.recorder.receipt(index, {"type": "gate_vote", **vote}, "gate_vote")
+            if not judgment.approve:
+                break
+            self.approvals += 1
+            nxt = self.executor.execute(
+                ActionChunk(rows=chunk.rows[offset:], note=chunk.note, call_id=chunk.call_id),
+                seg.observation, max_steps=self.step_limit - seg.observation.step,
+                should_stop=self.should_stop,
+            )
+            segments.append(nxt)
+            offsets.append(offset)
+            offset += nxt.receipt.executed_steps
+            reused += nxt.receipt.executed_steps
+        self.reused_steps += reused
+        return merge_segments(self.spec, segments, offsets, self.plan_rows, reused, votes)
 
 
-NO_CALL_RECOVERY = (
-    "No motion occurred. Reply with exactly one act tool call computed from the SAME latest observation."
-)
+@dataclass
+class _Tally:
+    """What an episode counts as it runs (the accounting half of ``EpisodeResult``)."""
+
+    calls: int = 0
+    executed_chunks: int = 0
+    rejected: int = 0
+    holds: int = 0
+    corrections: int = 0
+    """Consecutive proposals from the current observation that moved nothing."""
+    refusals: int = 0
+    """Consecutive model calls that moved nothing (safety holds do not reset it)."""
+    prefix_checks: int = 0
+    prefix_breaks: int = 0
+    usage: Usage = field(default_factory=Usage)
+    hit_rates: list[float | None] = field(default_factory=list)
+    shares: list[float | None] = field(default_factory=list)
+    images: list[int] = field(default_factory=list)
 
 
-def _no_call_notice(step: int, reason: str) -> str:
-    return json.dumps(
-        {
-            "executed": False,
-            "executed_steps": 0,
-            "observation_step": step,
-            "error": "no_valid_act_call",
-            "detail": reason[:500],
-            "recovery": NO_CALL_RECOVERY,
-        }
-    )
+class EpisodeLoop:
+    """One episode of ``task`` on ``layout``: ask, act or refuse, commit, until it ends.
 
-
-def _notice_json(text: str) -> Mapping[str, Any]:
-    try:
-        doc = json.loads(text)
-    except ValueError:
-        return {"error": "notice", "detail": text}
-    return doc if isinstance(doc, dict) else {"error": "notice", "detail": text}
-
-
-def _safety_hold_notice(start: int, reason: str, refused: Sequence[Mapping[str, Any]] = ()) -> str:
-    """The hold's receipt: the arm is holding, and in one line why each refused plan failed."""
-    why = "; ".join(f"call {i + 1}: {refusal_summary(r)}" for i, r in enumerate(refused))
-    return json.dumps(
-        {
-            "type": "local_safety_hold_result",
-            "executed": True,
-            "executed_step_interval": [start, start + 1],
-            "arm_targets": "copied from the latest observed joint state",
-            "gripper_targets": "copied from the latest observed commanded state",
-            "reason": reason,
-            "summary": f"The arm is holding still for one step after {len(refused) or 'repeated'} refused "
-            f"proposals from step {start}" + (f": {why}." if why else "."),
-            "recovery": "The rejected proposals were not executed. Replan from the observation below "
-            "with smaller increments, inside the stated bounds and workspace.",
-        }
-    )
-
-
-MAX_REPLAYED_ARGUMENTS = 4000
-"""Longest invalid ``act`` argument string replayed verbatim in later requests (characters)."""
-
-
-def _replayable(call: ActCall) -> ActCall:
-    """The call as later requests show it: an oversized invalid payload is cut to a marked excerpt.
-
-    The model still sees what it sent and why it was refused, without re-sending megabytes on
-    every correction; the full reply stays in the run directory (``replies/NNNN.json``).
+    ``run`` is the loop; each step of it is one method: ``_ask`` builds the request and gets a
+    reply, ``_act`` turns the reply into motion or a zero-step receipt, ``_hold`` is the local
+    safety hold after too many refused proposals, ``_commit`` records an executed interaction.
     """
-    if len(call.arguments) <= MAX_REPLAYED_ARGUMENTS:
-        return call
-    excerpt = json.dumps({
-        "truncated_invalid_arguments": call.arguments[: MAX_REPLAYED_ARGUMENTS // 2],
-        "original_length_chars": len(call.arguments),
-    })
-    return replace(call, arguments=excerpt)
+
+    def __init__(self, embodiment: Embodiment, task: TaskSpec, layout: int, seed: int, model: ModelBackend,
+                 selector: MemorySelector, settings: EpisodeSettings, *, train: Any = None,
+                 image_cache: Any = None, recorder: EpisodeRecorder | None = None,
+                 before_act: Callable[[Any, dict], str | None] | None = None, episode_id: str = "",
+                 prefix_check: Callable[[Request, Request], bool] | None = None,
+                 gate: Gate | None = None) -> None:
+        self.t0 = time.perf_counter()
+        self.embodiment, self.task, self.layout, self.seed = embodiment, task, layout, seed
+        self.model, self.selector, self.settings = model, selector, settings
+        self.train, self.image_cache, self.episode_id = train, image_cache, episode_id
+        self.rec: EpisodeRecorder = recorder or NullRecorder()
+        self.before_act, self.prefix_check, self.gate = before_act, prefix_check, gate
+        self.spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+        self.step_limit = settings.step_limit or task.step_limit
+        self.horizon = resolve_horizon(settings.horizon, self.step_limit)
+        self.plan_rows = self.horizon if settings.plan_rows is None else int(settings.plan_rows)
+        if self.plan_rows < self.horizon:
+            raise ValueError(
+                f"plan_rows={self.plan_rows} is below the executed segment length H={self.horizon}; set "
+                f"plan_rows >= {self.horizon} or plan_rows=null."
+            )
+        self.tally = _Tally()
+        self.interactions: list[Interaction] = []
+        self.tail: list[Exchange | str] = []
+        self.pending: list[Exchange] = []  # zero-step exchanges from the current observation
+        self.prev_request: Request | None = None
+        self.built_on: Observation | None = None  # the current view of the latest request
+        self.ended_by: str | None = None
+        self.budget_limit: str | None = None
+
+    # ---- the loop ------------------------------------------------------------------------------
+
+    def run(self) -> EpisodeResult:
+        self._start()
+        while self.obs.step < self.step_limit and not self.progress.success:
+            self.budget_limit = self.settings.budget.episode_limit(self.tally.calls, self._spent())
+            if self.budget_limit is not None:  # before the call: nothing more is spent
+                self.ended_by = "budget"
+                break
+            index = self.tally.calls
+            if self._act(self._ask(), index):
+                self.tail, self.pending, self.tally.corrections, self.tally.refusals = [], [], 0, 0
+                continue
+            self.tally.corrections += 1
+            self.tally.refusals += 1
+            if self.tally.corrections > self.settings.max_corrections:
+                self._hold(index)
+            limit = self.settings.budget.max_consecutive_refusals
+            if limit is not None and self.tally.refusals >= limit:
+                self.ended_by, self.budget_limit = "refusals", "budget.max_consecutive_refusals"
+                break
+        return self._result()
+
+    # ---- its steps -----------------------------------------------------------------------------
+
+    def _start(self) -> None:
+        """Reset the scene, build the request builder, executor and plan reuse; first frame."""
+        calibration = None
+        self.obs = self.embodiment.reset(self.task, self.layout, self.seed)
+        if self.spec.head_camera:
+            calibration = self.embodiment.calibration().get(self.spec.head_camera)
+        self.builder = RequestBuilder(
+            self.spec, self.task, self.horizon, train=self.train, runtime_calibration=calibration,
+            selector=self.selector, slots=self.settings.slots, max_steps=self.step_limit,
+            image_cap=self.settings.image_cap, image_cache=self.image_cache,
+            plan_rows=None if self.plan_rows == self.horizon else self.plan_rows,
+        )
+        self.builder.check_budget()
+        # A backend's horizon is the rows it must predict per call: the plan, not the segment.
+        self.model.start_episode(EpisodeInfo(self.task, self.spec, self.plan_rows, self.layout, self.seed,
+                                             self.episode_id, embodiment=self.embodiment))
+        self.executor = Executor(self.embodiment, self.spec, self.horizon,
+                                 tracking_guard=self.settings.tracking_guard, before_act=self.before_act)
+        self.reuse = PlanReuse(self.gate, self.executor, self.spec, self.horizon, self.plan_rows,
+                               self.step_limit, self.settings.max_reused_segments, self.rec,
+                               self._should_stop)
+        self.progress = self.embodiment.progress()
+        self.rec.step(self.obs.step, self.progress)
+        self.rec.decision_frame(self.obs)
+
+    def _should_stop(self, step: int) -> bool:
+        self.progress = self.embodiment.progress()
+        self.rec.step(step, self.progress)
+        return self.progress.success or step >= self.step_limit
+
+    def _spent(self) -> Usage:
+        spent = Usage()
+        spent += self.tally.usage
+        spent += self.reuse.usage
+        return spent
+
+    def _ask(self) -> ModelReply:
+        """Build the request at the current observation, send it, record both sides."""
+        t = self.tally
+        request = self.builder.build(self.interactions, self.obs, self.tail)
+        self.built_on = self.obs
+        if self.prefix_check is not None and self.prev_request is not None:
+            t.prefix_checks += 1
+            t.prefix_breaks += 0 if self.prefix_check(self.prev_request, request) else 1
+        self.prev_request = request
+        self.rec.request(t.calls, request)
+        t.images.append(request.image_count)
+        t.shares.append(request.cacheable_share)
+        reply = self.model.propose(request)
+        self.rec.reply(t.calls, reply)
+        t.usage += reply.usage
+        t.hit_rates.append(reply.usage.cache_hit_rate)
+        t.calls += 1
+        if reply.call is not None and isinstance(reply.call.arguments, str) \
+                and not is_utf8_text(reply.call.arguments):
+            # Echoing these arguments back (as every rejected call is) would make the next request
+            # impossible to encode, so the call is refused as a whole, like a reply without one.
+            reply = replace(reply, call=None, error=(
+                "the act call's arguments hold a lone UTF-16 surrogate, which is not text; send plain "
+                "UTF-8 JSON"))
+        return reply
+
+    def _act(self, reply: ModelReply, index: int) -> bool:
+        """Execute the reply's act call, or turn it into a zero-step receipt; True when it moved."""
+        if reply.call is None:
+            notice = no_call_notice(self.obs.step, reply.error or "the reply held no act tool call")
+            self.tail.append(notice)
+            self.rec.receipt(index, json.loads(notice), "no_call")
+            self.tally.rejected += 1
+            return False
+        call: ActCall = reply.call
+        parsed = parse_act(call.arguments, self.spec, self.plan_rows, self.obs.step)
+        if isinstance(parsed, InvalidActionReceipt):
+            self._refuse(Exchange(replayable(call), parsed.to_json()), index, "invalid")
+            return False
+        chunk = replace(parsed, call_id=call.call_id)
+        result = self.executor.execute(chunk, self.obs, max_steps=self.step_limit - self.obs.step,
+                                       should_stop=self._should_stop)
+        if result.receipt.executed_steps > 0:
+            result = self.reuse.run(chunk, result, index)
+        exchange = Exchange(call, result.receipt.to_json())
+        if result.receipt.executed_steps == 0:
+            self._refuse(exchange, index, "execution")
+            return False
+        self.rec.receipt(index, exchange.receipt, "execution")
+        self._commit(result, [*self.pending, exchange], chunk.note, len(chunk.rows),
+                     notices=tuple(t for t in self.tail if isinstance(t, str)))
+        self.tally.executed_chunks += 1
+        return True
+
+    def _refuse(self, exchange: Exchange, index: int, kind: str) -> None:
+        """A call that moved nothing: the model sees it and its receipt in the next request."""
+        self.rec.receipt(index, exchange.receipt, kind)
+        self.tail.append(exchange)
+        self.pending.append(exchange)
+        self.tally.rejected += 1
+
+    def _hold(self, index: int) -> None:
+        """Too many refused proposals: hold still for one step and say why, then start over."""
+        reason = (
+            f"{self.tally.corrections} consecutive proposals from observation step {self.obs.step} "
+            f"executed no motion; the limit is {self.settings.max_corrections} corrections."
+        )
+        hold_result = self.executor.safety_hold(self.obs)
+        refused = [t.receipt if isinstance(t, Exchange) else notice_json(t) for t in self.tail]
+        notice = safety_hold_notice(self.obs.step, reason, refused)
+        self.rec.receipt(index, json.loads(notice), "safety_hold")
+        self._commit(hold_result, self.pending, "local safety hold", 1, hold=True,
+                     notices=(*[t for t in self.tail if isinstance(t, str)], notice))
+        self._should_stop(self.obs.step)
+        self.tally.holds += 1
+        self.tail, self.pending, self.tally.corrections = [], [], 0
+
+    def _commit(self, result: ExecutionResult, exchanges: Sequence[Exchange], note: str,
+                predicted: int, hold: bool = False, notices: tuple[str, ...] = ()) -> None:
+        new_obs = self.embodiment.observe(render=True)
+        self.interactions.append(
+            Interaction(
+                start_step=self.obs.step,
+                end_step=new_obs.step,
+                exchanges=tuple(exchanges),
+                start_observation=self.obs,
+                end_observation=new_obs,
+                execution_note=note,
+                predicted_steps=predicted,
+                executed_steps=result.receipt.executed_steps,
+                controller_interrupted=result.interrupted,
+                local_safety_hold=hold,
+                notices=notices,
+            )
+        )
+        self.rec.decision_frame(new_obs)
+        # The request builder memoises every observation it encoded (per object), so the frames of
+        # a view a request was built on are never read again; dropping them keeps memory flat over
+        # long episodes (benchmarks/bench_memory.py). A view executed through without a request
+        # (a gate-approved segment) keeps its frames: a later request may still encode them.
+        if self.obs is self.built_on and isinstance(self.obs.images, dict):
+            self.obs.images.clear()
+        self.obs = new_obs
+
+    def _result(self) -> EpisodeResult:
+        progress = self.embodiment.progress()
+        ended_by = self.ended_by or ("success" if progress.success else "step_limit")
+        t, reuse = self.tally, self.reuse
+        return EpisodeResult(
+            task=self.task.name, category=self.task.category, layout=self.layout, seed=self.seed,
+            score=progress.score, stages=list(progress.stages), success=progress.success,
+            steps=self.obs.step, step_limit=self.step_limit, horizon=self.horizon,
+            model_calls=t.calls, executed_chunks=t.executed_chunks, rejected_calls=t.rejected,
+            safety_holds=t.holds, usage=t.usage, wall_seconds=time.perf_counter() - self.t0,
+            cache_hit_rates=t.hit_rates, cacheable_shares=t.shares, images_per_request=t.images,
+            prefix_breaks=t.prefix_breaks, prefix_checks=t.prefix_checks, plan_rows=self.plan_rows,
+            reused_steps=reuse.reused_steps, gate_calls=reuse.calls, gate_approvals=reuse.approvals,
+            gate_seconds=reuse.seconds, gate_usage=reuse.usage, ended_by=ended_by,
+            budget_limit=self.budget_limit,
+        )
 
 
 def run_episode(
@@ -252,303 +475,25 @@ def run_episode(
     model: ModelBackend,
     selector: MemorySelector,
     settings: EpisodeSettings,
-    *,
-    train: Any = None,
-    image_cache: Any = None,
-    recorder: EpisodeRecorder | None = None,
-    before_act: Callable[[Any, dict], str | None] | None = None,
-    episode_id: str = "",
-    prefix_check: Callable[[Request, Request], bool] | None = None,
-    gate: Gate | None = None,
+    **options: Any,
 ) -> EpisodeResult:
     """Run one episode of ``task`` on ``layout`` and return its result; never raises on model output.
 
-    ``gate`` (with ``settings.plan_rows`` above H) may approve running the next segment of the
-    current plan without a model call; ``None`` or ``gate=none`` replans after every segment.
+    ``options`` are ``EpisodeLoop``'s: ``train``, ``image_cache``, ``recorder``, ``before_act``,
+    ``episode_id``, ``prefix_check`` and ``gate`` (with ``settings.plan_rows`` above H it may approve
+    running the next segment of the current plan without a model call; ``None`` or ``gate=none``
+    replans after every segment).
     """
-    rec = recorder or NullRecorder()
-    t0 = time.perf_counter()
-    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
-    step_limit = settings.step_limit or task.step_limit
-    horizon = resolve_horizon(settings.horizon, step_limit)
-    plan_rows = horizon if settings.plan_rows is None else int(settings.plan_rows)
-    if plan_rows < horizon:
-        raise ValueError(
-            f"plan_rows={plan_rows} is below the executed segment length H={horizon}; set "
-            f"plan_rows >= {horizon} or plan_rows=null."
-        )
-    # gate=none is never consulted, so pure replanning records no votes and no gate time.
-    consult = gate is not None and not isinstance(gate, NoGate) and plan_rows > horizon
+    return EpisodeLoop(embodiment, task, layout, seed, model, selector, settings, **options).run()
 
-    calibration = None
-    obs = embodiment.reset(task, layout, seed)
-    if spec.head_camera:
-        calibration = embodiment.calibration().get(spec.head_camera)
-    builder = RequestBuilder(
-        spec,
-        task,
-        horizon,
-        train=train,
-        runtime_calibration=calibration,
-        selector=selector,
-        slots=settings.slots,
-        max_steps=step_limit,
-        image_cap=settings.image_cap,
-        image_cache=image_cache,
-        plan_rows=None if plan_rows == horizon else plan_rows,
-    )
-    builder.check_budget()
-    # A backend's horizon is the rows it must predict per call: the plan, not the segment.
-    model.start_episode(
-        EpisodeInfo(task, spec, plan_rows, layout, seed, episode_id, embodiment=embodiment)
-    )
-    executor = Executor(
-        embodiment, spec, horizon, tracking_guard=settings.tracking_guard, before_act=before_act
-    )
 
-    progress = embodiment.progress()
-    rec.step(obs.step, progress)
-    rec.decision_frame(obs)
-
-    def should_stop(step: int) -> bool:
-        nonlocal progress
-        progress = embodiment.progress()
-        rec.step(step, progress)
-        return progress.success or step >= step_limit
-
-    interactions: list[Interaction] = []
-    tail: list[Exchange | str] = []
-    pending: list[Exchange] = []  # zero-step exchanges from the current observation
-    corrections = 0
-    usage = Usage()
-    calls = executed_chunks = rejected = holds = 0
-    hit_rates: list[float | None] = []
-    shares: list[float | None] = []
-    images: list[int] = []
-    prev_request: Request | None = None
-    built_on: Observation | None = None  # the current view of the latest request
-    prefix_checks = prefix_breaks = 0
-    reused_total = gate_calls = gate_approvals = 0
-    gate_seconds = 0.0
-    gate_usage = Usage()
-    budget = settings.budget
-    refusals = 0  # consecutive model calls that moved nothing (safety holds do not reset it)
-    ended_by: str | None = None
-    budget_limit: str | None = None
-
-    def reusable(seg: ExecutionResult) -> bool:
-        """A segment after which the gate may be asked: full, event-free, episode not over."""
-        r = seg.receipt
-        return (
-            r.executed_steps == horizon
-            and r.dispatched_steps == horizon
-            and not r.controller_events
-            and not (seg.interrupted or seg.rejected or seg.terminal)
-            and seg.observation.step < step_limit
-        )
-
-    def run_plan(chunk: ActionChunk, first: ExecutionResult, index: int) -> ExecutionResult:
-        """Ask the gate after each reusable segment; run approved segments from the same plan."""
-        nonlocal reused_total, gate_calls, gate_approvals, gate_seconds, gate_usage
-        segments, offsets = [first], [0]
-        votes: list[dict[str, Any]] = []
-        offset = first.receipt.executed_steps
-        reused = 0
-        cap = settings.max_reused_segments
-        while (consult and offset < plan_rows and reusable(segments[-1])
-               and (cap is None or len(segments) - 1 < cap)):
-            seg = segments[-1]
-            context = GateContext(
-                state=seg.observation.state,
-                latest_tracking=seg.receipt.latest_tracking,
-                controller_events=list(seg.receipt.controller_events or []),
-                execution_note=chunk.note,
-                remaining_rows=chunk.rows[offset:].copy(),
-                segment_length=horizon,
-                executed_rows=chunk.rows[:offset].copy(),
-                step=seg.observation.step,
-                step_limit=step_limit,
-                extra={
-                    "arm_names": spec.arm_names,
-                    "plan_rows": plan_rows,
-                    "segment_index": len(segments),
-                    "reused_steps": reused,
-                    "plan_start_step": first.receipt.start_step,
-                    "max_translation_m": spec.max_translation_m,
-                    "max_rotation_rad": spec.max_rotation_rad,
-                    "segment_tracking": [s.tracking for s in seg.steps],
-                },
-            )
-            g0 = time.perf_counter()
-            judgment = gate.judge(context)
-            gate_seconds += time.perf_counter() - g0
-            gate_calls += 1
-            if judgment.usage is not None:
-                gate_usage += judgment.usage
-            vote = _vote(seg.observation.step, judgment)
-            votes.append(vote)
-            rec.receipt(index, {"type": "gate_vote", **vote}, "gate_vote")
-            if not judgment.approve:
-                break
-            gate_approvals += 1
-            nxt = executor.execute(
-                ActionChunk(rows=chunk.rows[offset:], note=chunk.note, call_id=chunk.call_id),
-                seg.observation, max_steps=step_limit - seg.observation.step, should_stop=should_stop,
-            )
-            segments.append(nxt)
-            offsets.append(offset)
-            offset += nxt.receipt.executed_steps
-            reused += nxt.receipt.executed_steps
-        reused_total += reused
-        return _merge_segments(spec, segments, offsets, plan_rows, reused, votes)
-
-    def commit(result: ExecutionResult, exchanges: Sequence[Exchange], note: str,
-               predicted: int, hold: bool = False, notices: tuple[str, ...] = ()) -> None:
-        nonlocal obs
-        new_obs = embodiment.observe(render=True)
-        interactions.append(
-            Interaction(
-                start_step=obs.step,
-                end_step=new_obs.step,
-                exchanges=tuple(exchanges),
-                start_observation=obs,
-                end_observation=new_obs,
-                execution_note=note,
-                predicted_steps=predicted,
-                executed_steps=result.receipt.executed_steps,
-                controller_interrupted=result.interrupted,
-                local_safety_hold=hold,
-                notices=notices,
-            )
-        )
-        rec.decision_frame(new_obs)
-        # The request builder memoises every observation it encoded (per object), so the frames of
-        # a view a request was built on are never read again; dropping them keeps memory flat over
-        # long episodes (benchmarks/bench_memory.py). A view executed through without a request
-        # (a gate-approved segment) keeps its frames: a later request may still encode them.
-        if obs is built_on and isinstance(obs.images, dict):
-            obs.images.clear()
-        obs = new_obs
-
-    while obs.step < step_limit and not progress.success:
-        spent = Usage()
-        spent += usage
-        spent += gate_usage
-        budget_limit = budget.episode_limit(calls, spent)
-        if budget_limit is not None:  # before the call: nothing more is spent
-            ended_by = "budget"
-            break
-        request = builder.build(interactions, obs, tail)
-        built_on = obs
-        if prefix_check is not None and prev_request is not None:
-            prefix_checks += 1
-            prefix_breaks += 0 if prefix_check(prev_request, request) else 1
-        prev_request = request
-        rec.request(calls, request)
-        images.append(request.image_count)
-        shares.append(getattr(request, "cacheable_share", None))
-        reply = model.propose(request)
-        rec.reply(calls, reply)
-        usage += reply.usage
-        hit_rates.append(reply.usage.cache_hit_rate)
-        index = calls
-        calls += 1
-
-        executed = False
-        if reply.call is not None and isinstance(reply.call.arguments, str) \
-                and not is_utf8_text(reply.call.arguments):
-            # Echoing these arguments back (as every rejected call is) would make the next request
-            # impossible to encode, so the call is refused as a whole, like a reply without one.
-            reply = replace(reply, call=None, error=(
-                "the act call's arguments hold a lone UTF-16 surrogate, which is not text; send plain "
-                "UTF-8 JSON"))
-        if reply.call is None:
-            notice = _no_call_notice(obs.step, reply.error or "the reply held no act tool call")
-            tail.append(notice)
-            rec.receipt(index, json.loads(notice), "no_call")
-            rejected += 1
-        else:
-            call: ActCall = reply.call
-            parsed = parse_act(call.arguments, spec, plan_rows, obs.step)
-            if isinstance(parsed, InvalidActionReceipt):
-                exchange = Exchange(_replayable(call), parsed.to_json())
-                tail.append(exchange)
-                pending.append(exchange)
-                rec.receipt(index, exchange.receipt, "invalid")
-                rejected += 1
-            else:
-                chunk = replace(parsed, call_id=call.call_id)
-                result = executor.execute(
-                    chunk, obs, max_steps=step_limit - obs.step, should_stop=should_stop
-                )
-                if result.receipt.executed_steps > 0:
-                    result = run_plan(chunk, result, index)
-                exchange = Exchange(call, result.receipt.to_json())
-                rec.receipt(index, exchange.receipt, "execution")
-                if result.receipt.executed_steps > 0:
-                    commit(result, [*pending, exchange], chunk.note, len(chunk.rows),
-                           notices=tuple(t for t in tail if isinstance(t, str)))
-                    executed_chunks += 1
-                    executed = True
-                else:
-                    tail.append(exchange)
-                    pending.append(exchange)
-                    rejected += 1
-
-        if executed:
-            tail, pending, corrections, refusals = [], [], 0, 0
-            continue
-        corrections += 1
-        refusals += 1
-        if corrections > settings.max_corrections:
-            reason = (
-                f"{corrections} consecutive proposals from observation step {obs.step} executed no "
-                f"motion; the limit is {settings.max_corrections} corrections."
-            )
-            hold_result = executor.safety_hold(obs)
-            refused = [t.receipt if isinstance(t, Exchange) else _notice_json(t) for t in tail]
-            notice = _safety_hold_notice(obs.step, reason, refused)
-            rec.receipt(index, json.loads(notice), "safety_hold")
-            commit(hold_result, pending, "local safety hold", 1, hold=True,
-                   notices=(*[t for t in tail if isinstance(t, str)], notice))
-            should_stop(obs.step)
-            holds += 1
-            tail, pending, corrections = [], [], 0
-        if budget.max_consecutive_refusals is not None and refusals >= budget.max_consecutive_refusals:
-            ended_by, budget_limit = "refusals", "budget.max_consecutive_refusals"
-            break
-
-    progress = embodiment.progress()
-    if ended_by is None:
-        ended_by = "success" if progress.success else "step_limit"
-    return EpisodeResult(
-        task=task.name,
-        category=task.category,
-        layout=layout,
-        seed=seed,
-        score=progress.score,
-        stages=list(progress.stages),
-        success=progress.success,
-        steps=obs.step,
-        step_limit=step_limit,
-        horizon=horizon,
-        model_calls=calls,
-        executed_chunks=executed_chunks,
-        rejected_calls=rejected,
-        safety_holds=holds,
-        usage=usage,
-        wall_seconds=time.perf_counter() - t0,
-        cache_hit_rates=hit_rates,
-        cacheable_shares=shares,
-        images_per_request=images,
-        prefix_breaks=prefix_breaks,
-        prefix_checks=prefix_checks,
-        plan_rows=plan_rows,
-        reused_steps=reused_total,
-        gate_calls=gate_calls,
-        gate_approvals=gate_approvals,
-        gate_seconds=gate_seconds,
-        gate_usage=gate_usage,
-        ended_by=ended_by,
-        budget_limit=budget_limit,
-    )
+__all__ = [
+    "ENDED_BY",
+    "EpisodeLoop",
+    "EpisodeRecorder",
+    "EpisodeResult",
+    "EpisodeSettings",
+    "NullRecorder",
+    "PlanReuse",
+    "run_episode",
+]

@@ -87,7 +87,7 @@ def test_privileged_progress_never_enters_a_request(arm):
 
 
 def test_oversized_invalid_call_is_replayed_as_a_marked_excerpt(arm):
-    from roboicl_core.episode import MAX_REPLAYED_ARGUMENTS
+    from roboicl_core.receipts import MAX_REPLAYED_ARGUMENTS
 
     huge = json.dumps({"actions": [[0.0] * 7] * 5, "execution_note": "x" * 100_000})
     model = ListModel([huge, still(5)])

@@ -1,0 +1,143 @@
+"""What the episode loop tells the model about a call it did not simply execute.
+
+The executor writes the receipt of an executed chunk (``ExecutionReceipt``) and validation the
+receipt of a refused one (``InvalidActionReceipt``). This module writes the rest, each a JSON text
+the model reads in its next request: a plan run in several gate-approved segments merged into one
+receipt, the notice for a reply without an act call, the receipt of a local safety hold, a gate
+vote, and the excerpt an oversized invalid call is replayed as.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from typing import Any, Mapping, Sequence
+
+from .execution import ExecutionResult, refusal_summary
+from .grammar import command_json, ledger_sha256
+from .types import ActCall, ExecutionReceipt, GateJudgment
+
+#: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).
+VOTE_REASON_CHARS = 200
+
+NO_CALL_RECOVERY = (
+    "No motion occurred. Reply with exactly one act tool call computed from the SAME latest observation."
+)
+
+MAX_REPLAYED_ARGUMENTS = 4000
+"""Longest invalid ``act`` argument string replayed verbatim in later requests (characters)."""
+
+
+def gate_vote(step: int, judgment: GateJudgment) -> dict[str, Any]:
+    return {
+        "step": step,
+        "approve": bool(judgment.approve),
+        "probability": round(float(judgment.probability), 4),
+        "reason": str(judgment.reason)[:VOTE_REASON_CHARS],
+    }
+
+
+def merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequence[int],
+                   predicted: int, reused: int, votes: list[dict[str, Any]]) -> ExecutionResult:
+    """One receipt for a plan executed in several segments, as if it were one chunk.
+
+    Row indices in controller events are shifted to the plan's rows, so the model reads them
+    against the act call it sent.
+    """
+    if len(segments) == 1 and not votes:
+        return segments[0]
+    first, last = segments[0], segments[-1]
+    steps = [s for seg in segments for s in seg.steps]
+    events: list[dict[str, Any]] = []
+    for seg, offset in zip(segments, offsets):
+        for event in seg.receipt.controller_events or []:
+            event = dict(event)
+            if offset and isinstance(event.get("action_index"), int):
+                event["action_index"] += offset
+            events.append(event)
+    ledger = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
+    start = first.receipt.start_step
+    receipt = ExecutionReceipt(
+        start_step=start,
+        end_step=start + len(steps),
+        predicted_steps=predicted,
+        dispatched_steps=sum(seg.receipt.dispatched_steps for seg in segments),
+        executed_steps=len(steps),
+        ledger_sha256=ledger_sha256(ledger),
+        last_submitted_command=ledger[-1]["command"] if ledger else {},
+        latest_tracking=steps[-1].tracking if steps else {},
+        controller_events=events,
+        sampled_steps=[start + len(steps)],
+        terminal=False,
+        reused_steps=reused,
+        gate_votes=votes,
+    )
+    return ExecutionResult(receipt=receipt, observation=last.observation, steps=steps,
+                           interrupted=last.interrupted, rejected=last.rejected, terminal=last.terminal)
+
+
+def no_call_notice(step: int, reason: str) -> str:
+    return json.dumps(
+        {
+            "executed": False,
+            "executed_steps": 0,
+            "observation_step": step,
+            "error": "no_valid_act_call",
+            "detail": reason[:500],
+            "recovery": NO_CALL_RECOVERY,
+        }
+    )
+
+
+def notice_json(text: str) -> Mapping[str, Any]:
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {"error": "notice", "detail": text}
+    return doc if isinstance(doc, dict) else {"error": "notice", "detail": text}
+
+
+def safety_hold_notice(start: int, reason: str, refused: Sequence[Mapping[str, Any]] = ()) -> str:
+    """The hold's receipt: the arm is holding, and in one line why each refused plan failed."""
+    why = "; ".join(f"call {i + 1}: {refusal_summary(r)}" for i, r in enumerate(refused))
+    return json.dumps(
+        {
+            "type": "local_safety_hold_result",
+            "executed": True,
+            "executed_step_interval": [start, start + 1],
+            "arm_targets": "copied from the latest observed joint state",
+            "gripper_targets": "copied from the latest observed commanded state",
+            "reason": reason,
+            "summary": f"The arm is holding still for one step after {len(refused) or 'repeated'} refused "
+            f"proposals from step {start}" + (f": {why}." if why else "."),
+            "recovery": "The rejected proposals were not executed. Replan from the observation below "
+            "with smaller increments, inside the stated bounds and workspace.",
+        }
+    )
+
+
+def replayable(call: ActCall) -> ActCall:
+    """The call as later requests show it: an oversized invalid payload is cut to a marked excerpt.
+
+    The model still sees what it sent and why it was refused, without re-sending megabytes on
+    every correction; the full reply stays in the run directory (``replies/NNNN.json``).
+    """
+    if len(call.arguments) <= MAX_REPLAYED_ARGUMENTS:
+        return call
+    excerpt = json.dumps({
+        "truncated_invalid_arguments": call.arguments[: MAX_REPLAYED_ARGUMENTS // 2],
+        "original_length_chars": len(call.arguments),
+    })
+    return replace(call, arguments=excerpt)
+
+
+__all__ = [
+    "MAX_REPLAYED_ARGUMENTS",
+    "NO_CALL_RECOVERY",
+    "gate_vote",
+    "merge_segments",
+    "no_call_notice",
+    "notice_json",
+    "replayable",
+    "safety_hold_notice",
+]
