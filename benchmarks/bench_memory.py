@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import numpy as np  # noqa: E402
 
-from roboicl_core.episode import EpisodeSettings, run_episode  # noqa: E402
+from roboicl_core.episode import EpisodeSettings, NullRecorder, run_episode  # noqa: E402
 from roboicl_core.images import ImageCache  # noqa: E402
 from roboicl_core.memory import SELECTORS  # noqa: E402
 from roboicl_core.types import CameraSpec, Progress  # noqa: E402
@@ -89,7 +89,7 @@ class ChasingArm(ToyArm):
         return Progress(score=0.0, stages=(), success=False)
 
 
-class Probe:
+class Probe(NullRecorder):
     """An EpisodeRecorder that samples memory and request size at every model call."""
 
     def __init__(self, arm: ChasingArm) -> None:

@@ -306,6 +306,33 @@ def run_directory_lock(run_dir: str | os.PathLike) -> Iterator[None]:
         handle.close()
 
 
+def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit: int) -> dict[str, Any]:
+    """What an episode ran with, as data (``episodes/<key>/spec.json``): readers such as the viewer
+    take arms, row layout, bounds, cameras and state keys from here, never from the instruction text."""
+    from .images import camera_offsets
+
+    offsets = camera_offsets(spec)
+    return {
+        "embodiment": spec.name,
+        "arms": [{"name": a.name, "joints": list(a.joint_names), "state_prefix": a.state_prefix,
+                  "row_columns": [spec.arm_slice(i).start, spec.arm_slice(i).stop]}
+                 for i, a in enumerate(spec.arms)],
+        "action_dim": spec.action_dim,
+        "row_layout": ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
+        "max_translation_m": spec.max_translation_m,
+        "max_rotation_rad": spec.max_rotation_rad,
+        "workspace_box": [list(map(float, corner)) for corner in spec.workspace_box()]
+        if spec.workspace_box() is not None else None,
+        "control_hz": spec.control_hz,
+        "horizon": horizon,
+        "plan_rows": plan_rows,
+        "step_limit": step_limit,
+        "cameras": [{"name": c.name, "width": c.width, "height": c.height, "role": c.role,
+                     "tile_x": [offsets[c.name], offsets[c.name] + c.width]} for c in spec.cameras],
+        "head_camera": spec.head_camera,
+    }
+
+
 class EpisodeArtifacts:
     """Records one episode's requests, replies, receipts, progress and video (an EpisodeRecorder)."""
 
@@ -346,6 +373,10 @@ class EpisodeArtifacts:
             "raw": reply.raw,
         }
         atomic_write_json(self.dir / "replies" / f"{index:04d}.json", data, durable=False, indent=None)
+
+    def describe(self, spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit: int) -> None:
+        atomic_write_json(self.dir / "spec.json", spec_document(spec, horizon, plan_rows, step_limit),
+                          durable=False)
 
     def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None:
         append_jsonl(self.dir / "receipts.jsonl", {"call": index, "kind": kind, "receipt": receipt}, durable=False)

@@ -48,6 +48,7 @@ from .types import (
 class EpisodeRecorder(Protocol):
     """Receives everything an episode produces, for the run directory (``artifacts``)."""
 
+    def describe(self, spec: Any, horizon: int, plan_rows: int, step_limit: int) -> None: ...
     def request(self, index: int, request: Request) -> None: ...
     def reply(self, index: int, reply: ModelReply) -> None: ...
     def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None: ...
@@ -56,6 +57,9 @@ class EpisodeRecorder(Protocol):
 
 
 class NullRecorder:
+    def describe(self, spec: Any, horizon: int, plan_rows: int, step_limit: int) -> None:
+        pass
+
     def request(self, index: int, request: Request) -> None:
         pass
 
@@ -330,6 +334,7 @@ class EpisodeLoop:
         self.reuse = PlanReuse(self.gate, self.executor, self.spec, self.horizon, self.plan_rows,
                                self.step_limit, self.settings.max_reused_segments, self.rec,
                                self._should_stop)
+        self.rec.describe(self.spec, self.horizon, self.plan_rows, self.step_limit)
         self.progress = self.embodiment.progress()
         self.rec.step(self.obs.step, self.progress)
         self.rec.decision_frame(self.obs)

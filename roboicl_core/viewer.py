@@ -120,6 +120,8 @@ class EpisodeView:
     progress: list[dict[str, Any]]
     arms: list[str]
     bounds: tuple[float, float] | None
+    spec: dict[str, Any] | None = None
+    """The episode's ``spec.json`` (arms, row layout, bounds, cameras, state keys)."""
     has_video: bool = False
     notes: list[str] = field(default_factory=list)
 
@@ -226,22 +228,24 @@ def _action_dim(tool: dict[str, Any]) -> int | None:
         return None
 
 
-_ROW_LAYOUT = re.compile(r"Each action row has (\d+) numbers: \[(.*?)\], at most")
-_BOUNDS = re.compile(r"translation norm ≤ ([0-9.eE+-]+) m and rotation-vector norm ≤ ([0-9.eE+-]+) rad")
-
-
-def arm_names(instructions: str, action_dim: int | None) -> list[str]:
-    """Arm names in action-row order, from the instructions' row layout (7 numbers per arm)."""
-    m = _ROW_LAYOUT.search(instructions or "")
-    if m and "|" in m.group(2):
-        return [seg.split(":", 1)[0].strip() for seg in m.group(2).split("|")]
-    n = max(1, (action_dim or (int(m.group(1)) if m else 7)) // len(ARM_COLUMNS))
+def arm_names(spec: dict[str, Any] | None, action_dim: int | None) -> list[str]:
+    """Arm names in action-row order, from the episode's ``spec.json`` (7 numbers per arm)."""
+    arms = [str(a["name"]) for a in (spec or {}).get("arms") or [] if isinstance(a, dict) and "name" in a]
+    if arms:
+        return arms
+    n = max(1, (action_dim or len(ARM_COLUMNS)) // len(ARM_COLUMNS))
     return ["arm"] if n == 1 else [f"arm{i}" for i in range(n)]
 
 
-def step_bounds(instructions: str) -> tuple[float, float] | None:
-    m = _BOUNDS.search(instructions or "")
-    return (float(m.group(1)), float(m.group(2))) if m else None
+def step_bounds(spec: dict[str, Any] | None) -> tuple[float, float] | None:
+    """Per-step translation (m) and rotation (rad) bounds the episode ran with."""
+    try:
+        assert spec is not None
+        return float(spec["max_translation_m"]), float(spec["max_rotation_rad"])
+    except AssertionError:
+        return None
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def _score_at(progress: Sequence[dict[str, Any]], step: int | None) -> dict[str, Any] | None:
@@ -278,10 +282,13 @@ def load_episode(run_dir: str | os.PathLike, key: str, row: dict[str, Any] | Non
             call.score_after = _score_at(progress, end[1]) if end else call.score_before
         calls.append(call)
     first = next((c.request for c in calls if c.request is not None), None)
-    arms = arm_names(first.instructions, first.action_dim) if first else ["arm"]
-    bounds = step_bounds(first.instructions) if first else None
-    view = EpisodeView(key, ep_dir, row, calls, progress, arms, bounds,
-                       has_video=(ep_dir / "video.mp4").exists())
+    spec = _read_json(ep_dir / "spec.json")
+    spec = spec if isinstance(spec, dict) else None
+    view = EpisodeView(key, ep_dir, row, calls, progress, arm_names(spec, first.action_dim if first else None),
+                       step_bounds(spec), spec=spec, has_video=(ep_dir / "video.mp4").exists())
+    if spec is None:
+        view.notes.append("This episode has no spec.json (an older run directory): arms are numbered and "
+                          "bounds are not drawn.")
     if row is None:
         view.notes.append("This episode has no row in results.jsonl yet: it is running or was interrupted.")
     return view
@@ -1060,18 +1067,18 @@ def serve_in_thread(run_dir: str | os.PathLike,
 # Rerun recording (optional extra)
 # --------------------------------------------------------------------------------------------------
 
-_TILES = re.compile(r"`([^`]+)`(?: \([^)]*\))? (\d+)×(\d+) at x (\d+)–(\d+)")
-_STATE_KEYS = re.compile(r"`([^`]+)`: `([^`]*)arm_joint_state`")
+def camera_tiles(spec: dict[str, Any] | None) -> list[tuple[str, int, int]]:
+    """(camera, x0, x1) of each tile of the mosaic, from ``spec.json``; [] for one camera."""
+    cams = [c for c in (spec or {}).get("cameras") or [] if isinstance(c, dict)]
+    if len(cams) < 2:
+        return []
+    return [(str(c["name"]), int(c["tile_x"][0]), int(c["tile_x"][1])) for c in cams]
 
 
-def camera_tiles(instructions: str) -> list[tuple[str, int, int]]:
-    """(camera, x0, x1) of each tile of the mosaic, as the instructions describe it; [] for one camera."""
-    return [(m.group(1), int(m.group(4)), int(m.group(5))) for m in _TILES.finditer(instructions or "")]
-
-
-def state_prefixes(instructions: str, arms: Sequence[str]) -> dict[str, str]:
+def state_prefixes(spec: dict[str, Any] | None, arms: Sequence[str]) -> dict[str, str]:
     """Each arm's robot_state key prefix (``""`` for a single arm, e.g. ``"left_"`` for two)."""
-    found = {m.group(1): m.group(2) for m in _STATE_KEYS.finditer(instructions or "")}
+    found = {str(a.get("name")): str(a.get("state_prefix", "")) for a in (spec or {}).get("arms") or []
+             if isinstance(a, dict)}
     return {arm: found.get(arm, "") for arm in arms}
 
 
@@ -1089,8 +1096,7 @@ def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float],
     """
     from .geometry import accumulate_pose
 
-    first = next((c.request for c in view.calls if c.request is not None), None)
-    prefixes = state_prefixes(first.instructions if first else "", view.arms)
+    prefixes = state_prefixes(view.spec, view.arms)
     width = len(ARM_COLUMNS)
     out: dict[str, list[tuple[int, list[float], float]]] = {arm: [] for arm in view.arms}
     for call in view.calls:
@@ -1132,8 +1138,8 @@ def export_rerun(run_dir: str | os.PathLike, key: str, out: str | os.PathLike | 
     if first is None:
         raise ValueError(f"episode {key!r} has no stored requests to export.")
     out = Path(out) if out is not None else view.dir / "episode.rrd"
-    tiles = camera_tiles(first.instructions)
-    prefixes = state_prefixes(first.instructions, view.arms)
+    tiles = camera_tiles(view.spec)
+    prefixes = state_prefixes(view.spec, view.arms)
 
     rec = rr.RecordingStream("roboicl", recording_id=f"{run_dir.resolve().name}/{key}")
     rec.save(out)

@@ -24,7 +24,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from roboicl_core.episode import EpisodeSettings, run_episode
+from roboicl_core.episode import EpisodeSettings, NullRecorder, run_episode
 from roboicl_core.execution import BOUND_TOLERANCE, MAX_ARGUMENT_CHARS, MAX_NOTE_CHARS, parse_act
 from roboicl_core.memory import SELECTORS
 from roboicl_core.types import ActCall, ActionChunk, InvalidActionReceipt, ModelReply, Usage
@@ -398,7 +398,7 @@ class FuzzModel:
         return ModelReply(call=ActCall(f"call_{len(self.seen)}", args), usage=Usage(calls=1))
 
 
-class Receipts:
+class Receipts(NullRecorder):
     def __init__(self) -> None:
         self.items: list[tuple[int, dict, str]] = []
 

@@ -25,6 +25,7 @@ from roboicl_core.report import write_reports
 from roboicl_core.settings import RunSettings
 from roboicl_core.types import ActCall, ModelReply, Usage
 from roboicl_models.scripted import ScriptedModel
+import icl_helpers as h
 from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 LAYOUT = 3
@@ -275,16 +276,17 @@ def test_pages_render_in_headless_chromium(run_dir, tmp_path):
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 20_000
 
 
-def test_two_arm_layout_is_read_from_the_instructions():
-    text = ("Each action row has 14 numbers: [left: dx, dy, dz, rx, ry, rz, gripper | right: dx, dy, dz, rx, ry, "
-            "rz, gripper], at most six decimals. robot_state keys per arm: `left`: `left_arm_joint_state` (6 joint "
-            "angles, rad), `left_ee_joint_state` (gripper), `left_ee_pose` ([x, y, z, qw, qx, qy, qz]); `right`: "
-            "`right_arm_joint_state` (6 joint angles, rad). Bounds per step and per arm: translation norm ≤ 0.02 m "
-            "and rotation-vector norm ≤ 0.1 rad (Euclidean norms, not per-axis limits).")
-    assert viewer.arm_names(text, 14) == ["left", "right"]
-    assert viewer.arm_names("", 14) == ["arm0", "arm1"] and viewer.arm_names("", 7) == ["arm"]
-    assert viewer.state_prefixes(text, ["left", "right"]) == {"left": "left_", "right": "right_"}
-    assert viewer.step_bounds(text) == (0.02, 0.1)
+def test_two_arm_layout_is_read_from_the_episode_spec_not_the_instructions():
+    from roboicl_core.artifacts import spec_document
+
+    spec = spec_document(h.bimanual_spec().with_bounds(0.02, 0.1), horizon=10, plan_rows=10, step_limit=500)
+    spec = json.loads(json.dumps(spec))  # as read back from spec.json
+    assert viewer.arm_names(spec, 14) == ["left", "right"]
+    assert viewer.arm_names(None, 14) == ["arm0", "arm1"] and viewer.arm_names(None, 7) == ["arm"]
+    assert viewer.state_prefixes(spec, ["left", "right"]) == {"left": "left_", "right": "right_"}
+    assert viewer.step_bounds(spec) == (0.02, 0.1) and viewer.step_bounds(None) is None
+    tiles = viewer.camera_tiles(spec)
+    assert [t[0] for t in tiles] == [c.name for c in h.bimanual_spec().cameras] and tiles[0][1] == 0
     rows = [[0.01, 0, 0, 0, 0, 0.05, 1.0, 0, -0.01, 0, 0, 0, 0, 0.0]] * 3
     svg = viewer.act_plot(rows, ["left", "right"], (0, 1), (0.02, 0.1))
     assert svg.count('class="panel"') == 6 and ">left<" in svg and ">right<" in svg
