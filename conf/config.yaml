@@ -43,6 +43,7 @@ budget:
 demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
 run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
+concurrency: 1          # episodes of the suite in flight at once, each in its own worker process
 
 hydra:
   # Run directories are named by the command's overrides, so rerunning the same command resumes
@@ -62,7 +63,7 @@ hydra:
       override_dirname:
         # A key on the command line must not name the run directory, and a budget must not either:
         # raising one and rerunning the same command resumes the same run directory.
-        exclude_keys: [model.api_key, budget.max_calls, budget.max_input_tokens,
+        exclude_keys: [model.api_key, concurrency, budget.max_calls, budget.max_input_tokens,
                        budget.max_cost_usd, budget.run_max_cost_usd, budget.max_consecutive_refusals]
   callbacks:
     gather_results:

@@ -136,7 +136,9 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
     from .contracts import ModelUnavailableError
 
     try:
-        rows = run_suite(settings, model=model, gate=gate)
+        # Workers build their own model and gate from the settings (these ones checked the keys).
+        parallel = settings.concurrency > 1
+        rows = run_suite(settings, model=None if parallel else model, gate=None if parallel else gate)
     except ModelUnavailableError as exc:
         from .artifacts import redact_text
 

@@ -195,13 +195,89 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
         return _run_suite(settings, progress, model, gate)
 
 
+class EpisodeRunner:
+    """Runs single episodes of a suite in this process, building what they share once.
+
+    The embodiment, model, memory selector, gate, image cache and each task's TRAIN bundle are
+    made on first use and reused by later episodes. The sequential suite uses one runner; with
+    ``concurrency`` above 1 every worker process holds its own (``roboicl_core.parallel``).
+    """
+
+    def __init__(self, settings: RunSettings, model: Any = None, gate: Any = None,
+                 progress: bool = False) -> None:
+        from .images import ImageCache
+
+        registry = plugins.registry()
+        self.settings, self.progress = settings, progress
+        factory = registry.get("embodiment", settings.embodiment)
+        self.make_embodiment = lambda: factory(**settings.embodiment_options)
+        self.model = model if model is not None else make_model(settings)
+        self.selector = registry.get("memory", settings.memory)(**settings.memory_options)
+        self.gate = gate if gate is not None else make_gate(settings)
+        self.privileged = bool(getattr(self.model, "privileged", False))
+        self.fingerprint = fingerprint(settings)
+        self.embodiment: Any = None
+        self.cache = ImageCache()
+        self.trains: dict[str, Any] = {}
+
+    def _before_act(self, chunk: Any, context: dict) -> str | None:
+        for reason in plugins.hook().roboicl_before_act(chunk=chunk, context=context):
+            if reason:
+                return str(reason)
+        return None
+
+    def _train(self, task: TaskSpec, horizon: int) -> Any:
+        if task.name not in self.trains:
+            spec = None
+            if self.settings.shots:
+                if self.embodiment is None:
+                    self.embodiment = self.make_embodiment()
+                spec = self.embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+            self.trains[task.name] = build_train(self.settings, task, spec, horizon, self.make_embodiment,
+                                                 self.progress)
+        return self.trains[task.name]
+
+    def run(self, task: TaskSpec, layout: int) -> dict[str, Any]:
+        """One episode, its files written to the run directory; returns its ``results.jsonl`` row."""
+        from .providers import prefix_is_stable
+
+        settings = self.settings
+        train = self._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
+        if self.embodiment is None:
+            self.embodiment = self.make_embodiment()
+        key = episode_key(task.name, layout, settings.shots, settings.seed)
+        recorder = EpisodeArtifacts(settings.run_dir, key, self.embodiment.spec, video=settings.video)
+        plugins.hook().roboicl_episode_start(context=self.context(task, layout))
+        try:
+            result = run_episode(
+                self.embodiment, task, layout, settings.seed, self.model, self.selector,
+                EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
+                                step_limit=settings.step_limit, image_cap=settings.image_cap,
+                                max_corrections=settings.max_corrections, plan_rows=settings.plan_rows,
+                                max_reused_segments=settings.max_reused_segments, budget=settings.budget),
+                train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
+                episode_id=key, prefix_check=prefix_is_stable, gate=self.gate,
+            )
+        finally:
+            recorder.close()
+        return result_row(result, settings, key, self.fingerprint, self.privileged)
+
+    def context(self, task: TaskSpec, layout: int) -> dict[str, Any]:
+        return {"task": task, "layout": layout, "seed": self.settings.seed, "run_dir": str(self.settings.run_dir),
+                "key": episode_key(task.name, layout, self.settings.shots, self.settings.seed)}
+
+    def close(self) -> None:
+        if self.embodiment is not None:
+            self.embodiment.close()
+            self.embodiment = None
+
+
 def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
-    from .images import ImageCache
-    from .providers import prefix_is_stable
-
-    registry = plugins.registry()
+    if settings.concurrency > 1 and (model is not None or gate is not None):
+        raise ValueError("concurrency > 1 builds the model and the gate in each worker process from "
+                         "the settings; call run_suite with model=None and gate=None.")
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.rglob(".*.tmp"):  # left by an atomic write that a kill interrupted
@@ -212,21 +288,6 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
     rows = [r for r in recorded if r.get("fingerprint") == fp]
     done = {r["key"] for r in rows}
     atomic_write_json(run_dir / "provenance.json", provenance())
-
-    factory = registry.get("embodiment", settings.embodiment)
-    make_embodiment = lambda: factory(**settings.embodiment_options)  # noqa: E731
-    model = model if model is not None else make_model(settings)
-    selector = registry.get("memory", settings.memory)(**settings.memory_options)
-    gate = gate if gate is not None else make_gate(settings)
-    privileged = bool(getattr(model, "privileged", False))
-    hook = plugins.hook()
-
-    def before_act(chunk: Any, context: dict) -> str | None:
-        for reason in hook.roboicl_before_act(chunk=chunk, context=context):
-            if reason:
-                return str(reason)
-        return None
-
     todo = [
         (task, layout)
         for task in settings.tasks
@@ -241,62 +302,38 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
             raise RunBudgetReached(spent, cap, left, list(rows), str(run_dir))
 
     check_run_budget(len(todo))  # a resumed run that already spent its budget starts nothing
-    unpriced_warned = False
+    warned: list[bool] = []
     bar = tqdm(total=len(settings.tasks) * len(settings.layouts), initial=len(done),
                desc="episodes", unit="ep", disable=not progress)
-    embodiment = None
-    cache = ImageCache()
-    trains: dict[str, Any] = {}
+
+    def finished(task: TaskSpec, layout: int, row: dict[str, Any], left: int, runner: EpisodeRunner) -> None:
+        append_jsonl(results_path, row)
+        rows.append(row)
+        plugins.hook().roboicl_episode_end(context=runner.context(task, layout), result=row)
+        bar.update(1)
+        bar.set_postfix(mean_score=f"{sum(r['score'] for r in rows) / len(rows):.1f}")
+        if settings.budget.limits_cost and not warned and row["model_calls"] and row["cost_usd"] is None:
+            warned.append(True)
+            log.warning("roboicl: the model reported no price (litellm's price map does not know it), "
+                        "so budget.max_cost_usd and budget.run_max_cost_usd count nothing for it; "
+                        "budget.max_calls and budget.max_input_tokens still apply.")
+        check_run_budget(left)
+
+    runner = EpisodeRunner(settings, model, gate, progress)
     try:
-        for n, (task, layout) in enumerate(todo, start=1):
-            step_limit = settings.step_limit_for(task)
-            horizon = resolve_horizon(settings.horizon, step_limit)
-            if task.name not in trains:
-                spec = None
-                if settings.shots:
-                    if embodiment is None:
-                        embodiment = make_embodiment()
-                    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
-                trains[task.name] = build_train(settings, task, spec, horizon, make_embodiment, progress)
-            if embodiment is None:
-                embodiment = make_embodiment()
-            key = episode_key(task.name, layout, settings.shots, settings.seed)
-            recorder = EpisodeArtifacts(run_dir, key, embodiment.spec, video=settings.video)
-            context = {"task": task, "layout": layout, "seed": settings.seed, "run_dir": str(run_dir),
-                       "key": key}
-            hook.roboicl_episode_start(context=context)
-            try:
-                result = run_episode(
-                    embodiment, task, layout, settings.seed, model, selector,
-                    EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
-                                    step_limit=settings.step_limit, image_cap=settings.image_cap,
-                                    max_corrections=settings.max_corrections,
-                                    plan_rows=settings.plan_rows,
-                                    max_reused_segments=settings.max_reused_segments,
-                                    budget=settings.budget),
-                    train=trains[task.name], image_cache=cache, recorder=recorder,
-                    before_act=before_act, episode_id=key, prefix_check=prefix_is_stable, gate=gate,
-                )
-            finally:
-                recorder.close()
-            row = result_row(result, settings, key, fp, privileged)
-            append_jsonl(results_path, row)
-            rows.append(row)
-            hook.roboicl_episode_end(context=context, result=row)
-            bar.update(1)
-            mean = sum(r["score"] for r in rows) / len(rows)
-            bar.set_postfix(mean_score=f"{mean:.1f}")
-            if (settings.budget.limits_cost and not unpriced_warned and row["model_calls"]
-                    and row["cost_usd"] is None):
-                unpriced_warned = True
-                log.warning("roboicl: the model reported no price (litellm's price map does not know it), "
-                            "so budget.max_cost_usd and budget.run_max_cost_usd count nothing for it; "
-                            "budget.max_calls and budget.max_input_tokens still apply.")
-            check_run_budget(len(todo) - n)
+        if settings.concurrency > 1 and len(todo) > 1:
+            from .parallel import run_in_workers
+
+            # TRAIN is recorded here, once per task, so workers only read the store.
+            for task in dict.fromkeys(t for t, _ in todo):
+                runner._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
+            runner.close()
+            run_in_workers(settings, todo, lambda task, layout, row, left: finished(task, layout, row, left, runner),
+                           bar)
+        else:
+            for n, (task, layout) in enumerate(todo, start=1):
+                finished(task, layout, runner.run(task, layout), len(todo) - n, runner)
     finally:
         bar.close()
-        if embodiment is not None:
-            embodiment.close()
+        runner.close()
     return rows
-
-

@@ -58,6 +58,8 @@ class RunSettings:
     """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
     blocks_auto: bool = False
     """``blocks_per_demo=auto``: J may be lowered to what a short demonstration holds."""
+    concurrency: int = 1
+    """Episodes in flight at once, each in its own worker process; not part of the fingerprint."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
@@ -84,8 +86,8 @@ def _options(node: Mapping[str, Any] | None) -> tuple[str, dict[str, Any]]:
     return name, data
 
 
-def _int(cfg: Mapping[str, Any], key: str, minimum: int) -> int:
-    value = cfg.get(key)
+def _int(cfg: Mapping[str, Any], key: str, minimum: int, default: int | None = None) -> int:
+    value = cfg.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{key}={value!r} is not valid; set {key} to an integer >= {minimum}.")
     return value
@@ -235,7 +237,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments", "budget",
+        "max_reused_segments", "budget", "concurrency",
     }
     unknown = sorted(set(cfg) - known - EXTRA_KEYS)
     if unknown:
@@ -280,6 +282,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         max_reused_segments=max_reused,
         budget=_budget(cfg.get("budget")),
         blocks_auto=j in ("auto", None),
+        concurrency=_int(cfg, "concurrency", 1, default=1),
     )
 
 

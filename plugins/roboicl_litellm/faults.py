@@ -58,6 +58,16 @@ class ProviderError(ModelUnavailableError):
         self.status = status
         self.usage = usage
 
+    def __reduce__(self):  # keyword-only fields survive pickling (errors of worker processes)
+        return (_rebuild_provider_error, (type(self), str(self), dict(self.__dict__)))
+
+
+def _rebuild_provider_error(cls: type, message: str, state: dict) -> ProviderError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
+
 
 class ProviderConfigError(ValueError):
     """A backend configuration that cannot work (missing key, bad knob); raised at construction."""

@@ -1,0 +1,96 @@
+"""Episodes of one suite in flight at once (``concurrency`` > 1), each worker its own process.
+
+A VLM answers in seconds, so a suite run one episode after another leaves the CPU idle. Here up
+to ``concurrency`` episodes run at once in worker processes started with ``spawn`` (MuJoCo's EGL
+contexts and robosuite are not thread-safe, and a fork would copy the driver's GL state). Each
+worker holds its own :class:`~roboicl_core.evaluate.EpisodeRunner` (embodiment, model, selector,
+gate, TRAIN bundles) and writes its episodes' files; the driver alone appends ``results.jsonl``,
+in the order episodes finish, calls ``roboicl_episode_end`` and checks the run budget. Episodes
+are independent, so their requests, receipts and scores are those of a ``concurrency=1`` run;
+what depends on order is the scripted model's cached-token *estimate*, which counts the requests
+one worker has sent, and wall times.
+
+When the run budget is reached, episodes not yet started are cancelled and those in flight finish
+and are recorded before the suite stops. A worker's error (a provider that stays down) stops the
+suite the same way, then is raised in the driver.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Callable, Sequence
+
+from .settings import RunSettings
+from .types import TaskSpec
+
+_RUNNER: Any = None
+
+
+def _start_worker(settings: RunSettings, secrets: Sequence[str]) -> None:
+    """Worker set-up: the driver's secrets are redacted here too; the runner is built lazily."""
+    global _RUNNER
+    from .artifacts import install_log_redaction, register_secrets
+
+    register_secrets(secrets)
+    install_log_redaction()
+    _RUNNER = settings
+
+
+def _run_one(task_name: str, layout: int) -> dict[str, Any]:
+    global _RUNNER
+    from .evaluate import EpisodeRunner
+
+    if not isinstance(_RUNNER, EpisodeRunner):
+        _RUNNER = EpisodeRunner(_RUNNER)
+    task = next(t for t in _RUNNER.settings.tasks if t.name == task_name)
+    return _RUNNER.run(task, layout)
+
+
+def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
+                   finished: Callable[[TaskSpec, int, dict[str, Any], int], None], bar: Any = None) -> None:
+    """Run ``todo`` in ``settings.concurrency`` workers; ``finished(task, layout, row, left)`` per episode.
+
+    ``finished`` may raise (the run budget): nothing more starts, episodes in flight are still
+    recorded, then the first error is raised.
+    """
+    from .artifacts import secret_values
+
+    workers = min(settings.concurrency, len(todo))
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_start_worker, initargs=(settings, tuple(secret_values())))
+    queue = list(todo)
+    running: dict[Future, tuple[TaskSpec, int]] = {}
+    error: BaseException | None = None
+    left = len(todo)
+    try:
+        while queue or running:
+            while queue and error is None and len(running) < workers:
+                task, layout = queue.pop(0)
+                running[pool.submit(_run_one, task.name, layout)] = (task, layout)
+            if bar is not None:
+                bar.set_description(f"episodes ({len(running)} in flight)")
+            if not running:
+                break
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                task, layout = running.pop(future)
+                left -= 1
+                try:
+                    row = future.result()
+                except BaseException as exc:  # a worker's failure stops the suite like a sequential one
+                    error = error or exc
+                    continue
+                try:
+                    finished(task, layout, row, left if error is None else 0)
+                except BaseException as exc:
+                    error = error or exc
+            if error is not None:
+                queue.clear()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    if error is not None:
+        raise error
+
+
+__all__ = ["run_in_workers"]
