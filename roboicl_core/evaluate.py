@@ -329,7 +329,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
                 runner._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
             runner.close()
             run_in_workers(settings, todo, lambda task, layout, row, left: finished(task, layout, row, left, runner),
-                           bar)
+                           EpisodeRunner, bar)
         else:
             for n, (task, layout) in enumerate(todo, start=1):
                 finished(task, layout, runner.run(task, layout), len(todo) - n, runner)

@@ -3,8 +3,8 @@
 A VLM answers in seconds, so a suite run one episode after another leaves the CPU idle. Here up
 to ``concurrency`` episodes run at once in worker processes started with ``spawn`` (MuJoCo's EGL
 contexts and robosuite are not thread-safe, and a fork would copy the driver's GL state). Each
-worker holds its own :class:`~roboicl_core.evaluate.EpisodeRunner` (embodiment, model, selector,
-gate, TRAIN bundles) and writes its episodes' files; the driver alone appends ``results.jsonl``,
+worker holds its own runner (``evaluate.EpisodeRunner``: embodiment, model, selector, gate, TRAIN
+bundles) and writes its episodes' files; the driver alone appends ``results.jsonl``,
 in the order episodes finish, calls ``roboicl_episode_end`` and checks the run budget. Episodes
 are independent, so their requests, receipts and scores are those of a ``concurrency=1`` run;
 what depends on order is the scripted model's cached-token *estimate*, which counts the requests
@@ -24,41 +24,41 @@ from typing import Any, Callable, Sequence
 from .settings import RunSettings
 from .types import TaskSpec
 
-_RUNNER: Any = None
+#: This worker's settings and runner factory (set by ``_start_worker``), then its runner.
+_WORKER: dict[str, Any] = {}
 
 
-def _start_worker(settings: RunSettings, secrets: Sequence[str]) -> None:
+def _start_worker(settings: RunSettings, secrets: Sequence[str], make_runner: Callable[[RunSettings], Any]) -> None:
     """Worker set-up: the driver's secrets are redacted here too; the runner is built lazily."""
-    global _RUNNER
     from .artifacts import install_log_redaction, register_secrets
 
     register_secrets(secrets)
     install_log_redaction()
-    _RUNNER = settings
+    _WORKER.update(settings=settings, make_runner=make_runner, runner=None)
 
 
 def _run_one(task_name: str, layout: int) -> dict[str, Any]:
-    global _RUNNER
-    from .evaluate import EpisodeRunner
-
-    if not isinstance(_RUNNER, EpisodeRunner):
-        _RUNNER = EpisodeRunner(_RUNNER)
-    task = next(t for t in _RUNNER.settings.tasks if t.name == task_name)
-    return _RUNNER.run(task, layout)
+    if _WORKER["runner"] is None:
+        _WORKER["runner"] = _WORKER["make_runner"](_WORKER["settings"])
+    task = next(t for t in _WORKER["settings"].tasks if t.name == task_name)
+    return _WORKER["runner"].run(task, layout)
 
 
 def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
-                   finished: Callable[[TaskSpec, int, dict[str, Any], int], None], bar: Any = None) -> None:
+                   finished: Callable[[TaskSpec, int, dict[str, Any], int], None],
+                   make_runner: Callable[[RunSettings], Any], bar: Any = None) -> None:
     """Run ``todo`` in ``settings.concurrency`` workers; ``finished(task, layout, row, left)`` per episode.
 
+    Each worker builds one runner with ``make_runner(settings)`` (picklable: a class such as
+    ``evaluate.EpisodeRunner``) and calls its ``run(task, layout)`` for every episode it is given.
     ``finished`` may raise (the run budget): nothing more starts, episodes in flight are still
     recorded, then the first error is raised.
     """
     from .artifacts import secret_values
 
     workers = min(settings.concurrency, len(todo))
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_start_worker, initargs=(settings, tuple(secret_values())))
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
+                               initargs=(settings, tuple(secret_values()), make_runner))
     queue = list(todo)
     running: dict[Future, tuple[TaskSpec, int]] = {}
     error: BaseException | None = None

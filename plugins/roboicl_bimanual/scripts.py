@@ -19,7 +19,7 @@ import numpy as np
 
 from roboicl_core.geometry import mat_to_quat, quat_to_mat
 
-from .expert import (
+from .waypoints import (
     SLOW,
     Waypoint,
     carried_pose,
