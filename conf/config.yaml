@@ -58,6 +58,7 @@ hydra:
     root:
       level: WARNING    # keep simulator and GL libraries' INFO chatter out of the console
   job:
+    name: roboicl      # the log file is roboicl.log
     chdir: false
     config:
       override_dirname:
@@ -65,6 +66,42 @@ hydra:
         # raising one and rerunning the same command resumes the same run directory.
         exclude_keys: [model.api_key, concurrency, budget.max_calls, budget.max_input_tokens,
                        budget.max_cost_usd, budget.run_max_cost_usd, budget.max_consecutive_refusals]
+  help:
+    app_name: roboicl
+    header: |
+      RoboICL: a frozen multimodal model controls robots by in-context learning.
+
+      usage: python -m roboicl_core [COMMAND] [key=value ...]      (short form: roboicl ...)
+
+      commands:
+        run (default)   evaluate a model on tasks x layouts: python -m roboicl_core embodiment=franka shots=3
+        record          record scripted demonstrations: record embodiment=bimanual task=build_tower episodes=3
+                        (+append=true adds more; +repair=true keeps a damaged store's good ones)
+        report RUN_DIR  rebuild summary.md, results.csv/json and the plots of a run
+        view RUN_DIR    write (--serve: serve) the HTML episode viewer
+        plugins         list the loaded plugins and what each registers
+
+      main knobs:
+        embodiment=franka|bimanual  task=NAME or tasks=[a,b] or tasks=all  layouts=N or [0,3]
+        model=scripted|litellm|replay (model.name=openai/gpt-4.1-mini ...)  shots=K  blocks_per_demo=J
+        memory=anchored|anchored_append|first_recent|full|none  memory_slots=B  horizon=auto|H
+        step_limit=T  seed=S  concurrency=N  video=true|false  budget.max_cost_usd=...  gate=none|jev
+      Sweeps: -m memory=anchored,first_recent (Hydra multirun). Print the composed config: --cfg job.
+    footer: |
+      Every setting above can be overridden as key=value; a new key needs +key=value.
+    template: |
+      ${hydra.help.header}
+      == Configuration groups ==
+      Compose your configuration from those groups (group=option)
+
+      $APP_CONFIG_GROUPS
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   callbacks:
     gather_results:
       _target_: roboicl_core.hydra_callbacks.GatherResults

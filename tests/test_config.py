@@ -186,3 +186,11 @@ def test_windows_longer_than_any_demonstration_are_refused_before_recording(tmp_
     (line,) = out.stderr.strip().splitlines()
     assert line.startswith("roboicl: error: blocks_per_demo=12 windows of horizon=50 need 600") and "lower" in line
     assert not store.exists()  # nothing was recorded
+
+
+def test_help_starts_with_roboicls_usage_and_lists_every_command():
+    out = _cli("--help")
+    assert out.returncode == 0 and out.stdout.startswith("RoboICL:")
+    for command in ("run (default)", "record", "report RUN_DIR", "view RUN_DIR", "plugins", "concurrency=N"):
+        assert command in out.stdout
+    assert "== Configuration groups ==" in out.stdout and "is powered by Hydra" not in out.stdout

@@ -121,7 +121,7 @@ def test_cli_run_leaves_no_key_anywhere(tmp_path):
         assert out.returncode == 0, out.stderr[-3000:]
         assert {r.headers.get("authorization") for r in srv.requests} == {f"Bearer {CLI_KEY}"}
     (run_dir,) = [p.parent for p in (tmp_path / "runs").rglob("results.jsonl")]  # the default place
-    assert (run_dir / ".hydra" / "overrides.yaml").exists() and (run_dir / "__main__.log").exists()
+    assert (run_dir / ".hydra" / "overrides.yaml").exists() and (run_dir / "roboicl.log").exists()
     assert any(run_dir.rglob("*.mp4")) and any(run_dir.glob("blobs/*.jpg"))
     assert leaks(tmp_path, ENV_KEY, CLI_KEY) == []
     assert ENV_KEY not in out.stdout + out.stderr and CLI_KEY not in out.stdout + out.stderr
