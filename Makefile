@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 export LITELLM_LOCAL_MODEL_COST_MAP := True
 
-.PHONY: setup run test test-fast clean
+.PHONY: setup run test test-fast lint clean
 
 setup: $(VENV)/.installed
 
@@ -18,8 +18,11 @@ $(VENV)/.installed: pyproject.toml
 run: setup
 	$(PY) -m roboicl_core embodiment=franka shots=3
 
-test: setup
+test: setup lint
 	$(PY) -m pytest -m "slow or not slow" -q
+
+lint: setup
+	$(PY) -m ruff check roboicl_core plugins tests benchmarks examples
 
 test-fast: setup
 	$(PY) -m pytest -q

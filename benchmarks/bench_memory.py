@@ -32,13 +32,13 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import numpy as np  # noqa: E402
+from toy_arm import IMAGE_H, IMAGE_W, REACH_RADIUS_M, REACH_TASK, TOY_ARM_SPEC, ToyArm  # noqa: E402
 
 from roboicl_core.episode import EpisodeSettings, NullRecorder, run_episode  # noqa: E402
 from roboicl_core.images import ImageCache  # noqa: E402
 from roboicl_core.memory import SELECTORS  # noqa: E402
 from roboicl_core.types import CameraSpec, Progress  # noqa: E402
 from roboicl_models.scripted import ScriptedModel  # noqa: E402
-from toy_arm import IMAGE_H, IMAGE_W, REACH_RADIUS_M, REACH_TASK, TOY_ARM_SPEC, ToyArm  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 

@@ -129,11 +129,10 @@ def _user_errors(run_dir: Any):
 
 
 def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
-    from .evaluate import run_suite
-    from .report import console_summary, write_reports
-
     from .budget import RunBudgetReached
     from .contracts import ModelUnavailableError
+    from .evaluate import run_suite
+    from .report import console_summary, write_reports
 
     try:
         # Workers build their own model and gate from the settings (these ones checked the keys).

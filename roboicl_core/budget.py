@@ -14,8 +14,9 @@ a known price add nothing to it, so for such models only ``max_calls`` and ``max
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from .types import Usage
 

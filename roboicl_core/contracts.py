@@ -6,8 +6,9 @@ with these attributes; ``isinstance(obj, Embodiment)`` checks the shape at regis
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -15,8 +16,8 @@ from .types import (
     CameraCalibration,
     EmbodimentSpec,
     GateJudgment,
-    Interaction,
     IKResult,
+    Interaction,
     ModelReply,
     Observation,
     Progress,

@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any, Iterator, Sequence, Union
+from typing import Any
 
 import numpy as np
 
@@ -363,7 +364,7 @@ class TrainBlock:
         return act_arguments(self.rows, "")
 
 
-TrainRecord = Union[TrainObservation, TrainBlock, TrajectoryGap]
+TrainRecord = TrainObservation | TrainBlock | TrajectoryGap
 
 
 @dataclass(frozen=True)

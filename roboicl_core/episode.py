@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Protocol
 
 from .budget import Budget
 from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend

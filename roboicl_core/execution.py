@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
+from .geometry import accumulate_pose, wrap_angle
 from .grammar import (  # one implementation for TRAIN and LIVE
     MAX_NOTE_CHARS,
     command_json,
@@ -31,7 +33,6 @@ from .grammar import (  # one implementation for TRAIN and LIVE
     row_layout,
     tracking_json,
 )
-from .geometry import accumulate_pose, wrap_angle
 from .types import (
     ARM_ACTION_WIDTH,
     ActionChunk,

@@ -9,7 +9,7 @@ tolerance reproduce the reference harness exactly, so recorded ledgers hash the 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence, Union
+from typing import Any
 
 import numpy as np
 
@@ -56,11 +57,11 @@ class ImagePart:
     height: int = 0
 
     @classmethod
-    def of(cls, image: EncodedImage, detail: str = "original") -> "ImagePart":
+    def of(cls, image: EncodedImage, detail: str = "original") -> ImagePart:
         return cls(image.jpeg, image.sha256, detail, image.width, image.height)
 
 
-Part = Union[TextPart, ImagePart]
+Part = TextPart | ImagePart
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ class UserMessage:
     def marked(self) -> bool:
         return any(isinstance(p, TextPart) and p.cache_mark for p in self.parts)
 
-    def with_mark(self) -> "UserMessage":
+    def with_mark(self) -> UserMessage:
         """This message with a cache mark on its last part (which must be text)."""
         last = self.parts[-1]
         if not isinstance(last, TextPart):
@@ -100,7 +101,7 @@ class ToolResult:
     output: str
 
 
-Message = Union[UserMessage, ToolCall, ToolResult]
+Message = UserMessage | ToolCall | ToolResult
 
 # --------------------------------------------------------------------------------------------------
 # Fixed texts

@@ -7,7 +7,8 @@ call it once per thing you contribute. Built-in plugins use exactly the same hoo
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import pluggy
 

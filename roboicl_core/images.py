@@ -15,8 +15,9 @@ from __future__ import annotations
 import hashlib
 import weakref
 from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ class EncodedImage:
     height: int
 
     @classmethod
-    def from_jpeg(cls, jpeg: bytes) -> "EncodedImage":
+    def from_jpeg(cls, jpeg: bytes) -> EncodedImage:
         width, height, _ = jpeg_info(jpeg)
         return cls(jpeg, hashlib.sha256(jpeg).hexdigest(), width, height)
 

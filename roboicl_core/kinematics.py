@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -110,7 +111,7 @@ class KinematicChain:
         tip_body: str,
         joint_names: Sequence[str] | None = None,
         **kwargs: Any,
-    ) -> "KinematicChain":
+    ) -> KinematicChain:
         """The chain ``root_body -> tip_body`` of a loaded ``mujoco.MjModel``; FK is in MuJoCo's world.
 
         ``joint_names`` selects (and orders) the chain joints the IK moves; by default every hinge
@@ -221,7 +222,7 @@ class KinematicChain:
         base_pose: Sequence[float] | None = None,
         joint_names: Sequence[str] | None = None,
         **kwargs: Any,
-    ) -> "KinematicChain":
+    ) -> KinematicChain:
         """The chain to ``tip_frame`` of a URDF; ``base_pose`` (pose7) places the URDF root in the world.
 
         Joints not in ``joint_names`` (by default: every joint not on the path to the tip, such as

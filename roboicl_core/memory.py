@@ -17,7 +17,8 @@ Built-ins:
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from .contracts import ImageBudgeted, MemorySelection, MemorySelector
 from .types import Interaction

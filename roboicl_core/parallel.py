@@ -18,8 +18,9 @@ suite the same way, then is raised in the driver.
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from .settings import RunSettings
 from .types import TaskSpec

@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import deque
-from typing import Sequence
+from collections.abc import Sequence
 
 from .requests import Request, message_bytes, message_tokens
 

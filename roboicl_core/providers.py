@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import base64
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from .grammar import ImagePart, TextPart, ToolCall, ToolResult, UserMessage
 from .requests import Request, message_bytes

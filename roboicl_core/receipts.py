@@ -10,8 +10,9 @@ vote, and the excerpt an oversized invalid call is replayed as.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from .execution import ExecutionResult, refusal_summary
 from .grammar import command_json, ledger_sha256

@@ -11,8 +11,9 @@ import csv
 import io
 import json
 from collections import defaultdict
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from .artifacts import atomic_write_json, atomic_write_text, read_jsonl
 from .types import TASK_CATEGORIES

@@ -23,9 +23,10 @@ import math
 import os
 import tempfile
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -45,19 +46,18 @@ from .grammar import (
     exchange_messages,
     gap_message,
     live_gap,
-    row_layout,
     live_observation_message,
     notice_message,
     observation_parts,
     omitted_chunk_entry,
     receipt_text,
+    row_layout,
     task_text,
     unrecorded_entry,
 )
 from .images import ImageCache, camera_offsets, mosaic_size
 from .memory import check_committed, fit_to_images, live_image_bound
 from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Observation, TaskSpec
-
 
 
 class ImageBudgetError(ValueError):

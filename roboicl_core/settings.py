@@ -8,10 +8,12 @@ that names the fix.
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
-from .budget import KNOBS as BUDGET_KNOBS, Budget
+from .budget import KNOBS as BUDGET_KNOBS
+from .budget import Budget
 from .horizon import resolve_horizon
 from .plugins import Registry, UnknownPluginError
 from .types import WINDOW_METHODS, TaskSpec

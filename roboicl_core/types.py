@@ -16,8 +16,9 @@ Conventions used throughout:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -116,7 +117,7 @@ class EmbodimentSpec:
 
     def with_bounds(
         self, max_translation_m: float | None = None, max_rotation_rad: float | None = None
-    ) -> "EmbodimentSpec":
+    ) -> EmbodimentSpec:
         """A copy with per-task overrides of the per-step bounds."""
         from dataclasses import replace
 
@@ -538,7 +539,7 @@ class Usage:
         """Realised cached share of input tokens (``None`` without input)."""
         return self.cached_input_tokens / self.input_tokens if self.input_tokens else None
 
-    def __iadd__(self, other: "Usage") -> "Usage":
+    def __iadd__(self, other: Usage) -> Usage:
         self.input_tokens += other.input_tokens
         self.cached_input_tokens += other.cached_input_tokens
         self.cache_write_tokens += other.cache_write_tokens

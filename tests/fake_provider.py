@@ -20,9 +20,10 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any, Callable
+from typing import Any
 
 DEFAULT_ARGUMENTS = {"actions": [[0.0] * 7, [0.0] * 7], "execution_note": "hold still"}
 
@@ -71,11 +72,11 @@ class Usage:
 
 @dataclass
 class Action:
-    respond: Callable[["_Handler", Recorded], None]
+    respond: Callable[[_Handler, Recorded], None]
     label: str = ""
 
 
-def _send(handler: "_Handler", status: int, body: Any, headers: dict[str, str] | None = None) -> None:
+def _send(handler: _Handler, status: int, body: Any, headers: dict[str, str] | None = None) -> None:
     data = body if isinstance(body, bytes) else json.dumps(body).encode()
     handler.send_response(status)
     handler.send_header("Content-Type", "application/json")
@@ -91,7 +92,7 @@ def tool_calls(*arguments: Any, usage: Usage | None = None, name: str = "act",
                reasoning: bool = False) -> Action:
     """A reply with one tool call per ``arguments`` (dict → JSON, str → sent verbatim)."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         _send(h, 200, render_tool_reply(req, list(arguments), usage or Usage(), name, reasoning))
 
     return Action(respond, f"tool_calls x{len(arguments)}")
@@ -106,7 +107,7 @@ def tool_call(arguments: Any = None, usage: Usage | None = None, name: str = "ac
 def text_only(text: str = "I think the robot should move left.", usage: Usage | None = None) -> Action:
     """A well-formed reply that holds prose and no tool call."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         _send(h, 200, render_text_reply(req, text, usage or Usage()))
 
     return Action(respond, "text")
@@ -116,7 +117,7 @@ def status(code: int, error_type: str = "server_error", message: str = "scripted
            headers: dict[str, str] | None = None, error_code: str | None = None) -> Action:
     """An HTTP error in the shape OpenAI/Anthropic use (``{"error": {...}}``)."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         if req.api == "anthropic":
             body = {"type": "error", "error": {"type": error_type, "message": message}}
         else:
@@ -130,7 +131,7 @@ def status(code: int, error_type: str = "server_error", message: str = "scripted
 def stall(seconds: float, then: Action | None = None) -> Action:
     """Wait ``seconds`` before answering (longer than the client timeout: a timeout)."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         time.sleep(seconds)
         try:
             (then or tool_call()).respond(h, req)
@@ -143,7 +144,7 @@ def stall(seconds: float, then: Action | None = None) -> Action:
 def reset() -> Action:
     """Close the connection with a TCP RST before sending a byte (a dropped connection)."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         h.connection.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
         h.close_connection = True
         h.connection.close()
@@ -154,7 +155,7 @@ def reset() -> Action:
 def truncated(status_code: int = 200) -> Action:
     """A 200 whose JSON body is cut off half-way (Content-Length matches what is sent)."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         full = json.dumps(render_tool_reply(req, [DEFAULT_ARGUMENTS], Usage(), "act", False)).encode()
         _send(h, status_code, full[: len(full) // 2])
 
@@ -164,7 +165,7 @@ def truncated(status_code: int = 200) -> Action:
 def raw(status_code: int, body: Any, headers: dict[str, str] | None = None) -> Action:
     """Exactly this status, body and headers."""
 
-    def respond(h: "_Handler", req: Recorded) -> None:
+    def respond(h: _Handler, req: Recorded) -> None:
         _send(h, status_code, body, headers)
 
     return Action(respond, f"raw {status_code}")
@@ -277,7 +278,7 @@ def _counter() -> int:
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     disable_nagle_algorithm = True
-    server: "_Server"
+    server: _Server
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - stdlib signature
         pass
@@ -300,7 +301,7 @@ class _Handler(BaseHTTPRequestHandler):
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
-    provider: "FakeProvider"
+    provider: FakeProvider
 
 
 @dataclass
@@ -320,7 +321,7 @@ class FakeProvider:
 
     # scripting ---------------------------------------------------------------------------------
 
-    def script(self, *actions: Action) -> "FakeProvider":
+    def script(self, *actions: Action) -> FakeProvider:
         """Queue actions for the next requests, in order (appends to what is already queued)."""
         with self._lock:
             self._script.extend(actions)
@@ -353,7 +354,7 @@ class FakeProvider:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self) -> "FakeProvider":
+    def start(self) -> FakeProvider:
         self._server = _Server(("127.0.0.1", 0), _Handler)
         self._server.provider = self
         self._thread = threading.Thread(target=self._server.serve_forever, args=(0.05,), name="fake-provider",
@@ -372,7 +373,7 @@ class FakeProvider:
             self._server.server_close()
             self._server = None
 
-    def __enter__(self) -> "FakeProvider":
+    def __enter__(self) -> FakeProvider:
         return self.start()
 
     def __exit__(self, *exc: Any) -> None:

@@ -4,7 +4,7 @@ memory, demo, request and wire-format tests (tiny 8x6 images, no simulator)."""
 from __future__ import annotations
 
 import json
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

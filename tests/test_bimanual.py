@@ -18,7 +18,7 @@ from roboicl_bimanual.rollout import run_expert  # noqa: E402
 from roboicl_bimanual.tasks import TASKS, TASKS_BY_NAME  # noqa: E402
 from roboicl_core.contracts import Embodiment  # noqa: E402
 from roboicl_core.execution import Executor  # noqa: E402
-from roboicl_core.types import ActionChunk, TASK_CATEGORIES  # noqa: E402
+from roboicl_core.types import TASK_CATEGORIES, ActionChunk  # noqa: E402
 
 PICK = TASKS_BY_NAME["pick_by_language"]
 

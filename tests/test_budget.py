@@ -18,13 +18,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import fake_provider as fp
 import numpy as np
 import pytest
+import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-import fake_provider as fp
-import toy_plugin
 from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.budget import KNOBS, Budget, RunBudgetReached
@@ -75,8 +75,9 @@ def arm():
 
 
 def episode(srv, arm, budget: Budget, name: str = "openai/any", step_limit: int = 100, **kw):
-    from roboicl_litellm.backend import LiteLLMModel
     from toy_arm import REACH_TASK
+
+    from roboicl_litellm.backend import LiteLLMModel
 
     model = LiteLLMModel(name, api_base=srv.url + "/v1", api_key=KEY, sleep=lambda s: None)
     settings = EpisodeSettings(slots=5, step_limit=step_limit, horizon=5, budget=budget, **kw)

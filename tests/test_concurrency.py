@@ -21,7 +21,8 @@ SAME = ("key", "score", "success", "model_calls", "steps", "tokens_in", "rejecte
 def _settings(run_dir: Path, demos: Path, concurrency: int):
     with initialize_config_module("roboicl_conf", version_base="1.3"):
         cfg = compose("config", overrides=[
-            "embodiment=toy_arm", "layouts=[0,1,2]", "video=false", "model.noise_m=0.003", "shots=1", "blocks_per_demo=2", "horizon=2",
+            "embodiment=toy_arm", "layouts=[0,1,2]", "video=false", "model.noise_m=0.003", "shots=1",
+            "blocks_per_demo=2", "horizon=2",
             f"concurrency={concurrency}", f"run_dir={run_dir}", f"demo_store={demos}",
         ])
     return resolve(OmegaConf.to_container(cfg, resolve=True), plugins.registry())

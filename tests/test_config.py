@@ -8,10 +8,10 @@ import subprocess
 import sys
 
 import pytest
+from conftest import EXAMPLE_PLUGIN, REPO
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-from conftest import EXAMPLE_PLUGIN, REPO
 from roboicl_core import plugins
 from roboicl_core.settings import ConfigError, resolve
 

@@ -20,10 +20,10 @@ import time
 from pathlib import Path
 
 import pytest
+import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-import toy_plugin
 from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.evaluate import episode_key, run_suite

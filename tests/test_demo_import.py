@@ -10,10 +10,10 @@ import math
 from pathlib import Path
 
 import h5py
+import icl_helpers as h
 import numpy as np
 import pytest
 
-import icl_helpers as h
 from roboicl_core.demo_import import (
     DemoImportError,
     LeRobotSource,

@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 
 import h5py
+import icl_helpers as h
 import numpy as np
 import pytest
 
-import icl_helpers as h
 from roboicl_core.demo_store import (
     SOURCES,
     DemoIntegrityError,

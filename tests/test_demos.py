@@ -1,10 +1,10 @@
 import hashlib
 import json
 
+import icl_helpers as h
 import numpy as np
 import pytest
 
-import icl_helpers as h
 from roboicl_core.demos import (
     TrainBlock,
     TrainObservation,

@@ -14,8 +14,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import EXAMPLE_PLUGIN
+
 from roboicl_core import plugins
 from roboicl_core.settings import resolve
 

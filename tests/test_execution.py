@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from toy_arm import JOINTS, REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 from roboicl_core.contracts import Embodiment
 from roboicl_core.execution import (
@@ -27,7 +28,6 @@ from roboicl_core.types import (
     Observation,
     RobotState,
 )
-from toy_arm import JOINTS, REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 H = 5
 
@@ -160,8 +160,8 @@ def test_missing_extra_and_duplicate_fields():
     assert "missing field 'execution_note'" in invalid(json.dumps({"actions": zero_rows()}))
     assert "missing field 'actions'" in invalid(json.dumps({"execution_note": ""}))
     assert "unexpected field 'confidence'" in invalid(act(zero_rows(), confidence=0.9))
-    dup = '{"actions": %s, "actions": %s, "execution_note": ""}' % (
-        json.dumps(zero_rows()), json.dumps(zero_rows()))
+    rows = json.dumps(zero_rows())
+    dup = f'{{"actions": {rows}, "actions": {rows}, "execution_note": ""}}'
     assert "'actions' appears more than once" in invalid(dup)
 
 

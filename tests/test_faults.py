@@ -15,13 +15,13 @@ import json
 import threading
 from pathlib import Path
 
+import fake_provider as fp
 import numpy as np
 import pytest
+import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
-import fake_provider as fp
-import toy_plugin
 from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.evaluate import run_suite

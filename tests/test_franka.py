@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import REPO
+
 from roboicl_core import plugins
 from roboicl_core.execution import Executor
 from roboicl_core.horizon import horizon_for

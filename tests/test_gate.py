@@ -8,10 +8,12 @@ import dataclasses
 import json
 from dataclasses import replace
 
+import fake_provider as fp
 import numpy as np
 import pytest
+from list_model import ListModel
+from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
-import fake_provider as fp
 from roboicl_core import plugins
 from roboicl_core.contracts import Gate, GateContext
 from roboicl_core.episode import EpisodeSettings, run_episode
@@ -25,8 +27,6 @@ from roboicl_core.types import (
     RobotState,
     Usage,
 )
-from list_model import ListModel
-from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 P, H = 15, 5
 

@@ -1,9 +1,9 @@
 import hashlib
 
+import icl_helpers as h
 import numpy as np
 import pytest
 
-import icl_helpers as h
 from roboicl_core import images as img
 from roboicl_core.images import (
     ImageCache,

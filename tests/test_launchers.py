@@ -10,7 +10,6 @@ import sys
 import pytest
 
 
-
 def multirun(tmp_path, *launcher: str) -> list[dict]:
     env = {**os.environ, "ROBOICL_DEMO_STORE": str(tmp_path / "demos"), "RAY_USAGE_STATS_ENABLED": "0"}
     sweep = tmp_path / "sweep"

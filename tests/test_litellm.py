@@ -8,10 +8,10 @@ import email.utils
 import json
 import time
 
-import pytest
-
 import fake_provider as fp
 import icl_helpers as h
+import pytest
+
 from roboicl_core import providers
 from roboicl_core.grammar import ImagePart, UserMessage
 from roboicl_core.memory import SELECTORS
@@ -468,9 +468,9 @@ def test_recorded_reply_replays_offline(model, srv, request_, tmp_path):
 
 def test_episode_loop_turns_a_text_reply_into_a_notice_the_model_sees(model, srv):
     import numpy as np
+    from toy_arm import REACH_TASK, ToyArm
 
     from roboicl_core.episode import EpisodeSettings, run_episode
-    from toy_arm import REACH_TASK, ToyArm
 
     rows = np.zeros((5, 7))
     rows[:, 6] = 1.0

@@ -1,8 +1,8 @@
 import json
 
+import icl_helpers as h
 import pytest
 
-import icl_helpers as h
 from roboicl_core.contracts import MemorySelector
 from roboicl_core.grammar import UserMessage
 from roboicl_core.memory import (
@@ -190,7 +190,7 @@ def test_request_text_is_flat_in_t_for_the_anchored_selector():
 
 
 def test_anchored_append_extends_the_previous_request_between_compactions():
-    from roboicl_core.memory import AnchoredAppendSelector, SELECTORS
+    from roboicl_core.memory import SELECTORS, AnchoredAppendSelector
     from roboicl_core.prompt_cache import request_fingerprint, shared_prefix_tokens
 
     spec = h.bimanual_spec()

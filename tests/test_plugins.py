@@ -7,8 +7,8 @@ import sys
 import textwrap
 
 import pytest
-
 from conftest import EXAMPLE_PLUGIN, REPO
+
 from roboicl_core import hookspecs, plugins
 from roboicl_core.plugins import PluginWarning, UnknownPluginError
 

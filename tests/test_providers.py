@@ -6,9 +6,9 @@ import json
 import os
 from pathlib import Path
 
+import icl_helpers as h
 import pytest
 
-import icl_helpers as h
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.grammar import TextPart, UserMessage
 from roboicl_core.memory import SELECTORS

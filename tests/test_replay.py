@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 
+import icl_helpers as h
 import pytest
 
-import icl_helpers as h
 from roboicl_core.artifacts import EpisodeArtifacts
 from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.memory import SELECTORS

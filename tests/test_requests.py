@@ -1,9 +1,9 @@
 import json
 from dataclasses import replace
 
+import icl_helpers as h
 import pytest
 
-import icl_helpers as h
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.grammar import END_OF_REFERENCE, ImagePart, TextPart, ToolCall, ToolResult, UserMessage
 from roboicl_core.memory import SELECTORS

@@ -12,15 +12,15 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import fake_provider as fp
 import numpy as np
 import pytest
+import toy_plugin
+from conftest import REPO
 from hydra import compose, initialize_config_module
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
 
-import fake_provider as fp
-import toy_plugin
-from conftest import REPO
 from roboicl_core import plugins
 from roboicl_core.evaluate import run_suite
 from roboicl_core.execution import Executor

@@ -15,7 +15,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from typing import Mapping, Sequence  # noqa: E402
+from collections.abc import Mapping, Sequence  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -135,7 +135,7 @@ TOY_ARM_SPEC = EmbodimentSpec(
 class ReachExpert:
     """Privileged scripted expert: straight-line steps towards the target at 90 % of the bound."""
 
-    def __init__(self, arm: "ToyArm") -> None:
+    def __init__(self, arm: ToyArm) -> None:
         self.arm = arm
 
     def reset(self) -> None:

@@ -2,8 +2,9 @@
 
 Control runs at 25 Hz: one ``apply`` moves the position-actuator set-points from the previous joint
 targets to the new ones over 20 substeps of 2 ms, with velocity feed-forward, so an arm reaches each
-per-step target within its control step (``ServoTuning``). The controlled frame of each arm is link 6 (``gripper_link``). Cameras render only when an
-observation asks for images, with MSAA and shadows off (about 9 ms per 640x480 view).
+per-step target within its control step (``ServoTuning``). The controlled frame of each arm is
+link 6 (``gripper_link``). Cameras render only when an observation asks for images, with MSAA
+and shadows off (about 9 ms per 640x480 view).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import atexit
 import math
 import weakref
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import mujoco
 import numpy as np
@@ -32,7 +33,8 @@ from roboicl_core.types import (
 
 from . import scene
 from .predicates import stage_predicates
-from .suite import SCENES, Layout, layout as make_layout
+from .suite import SCENES, Layout
+from .suite import layout as make_layout
 from .tasks import TASKS, TASKS_BY_NAME
 from .world import World
 
@@ -85,7 +87,7 @@ SPEC = EmbodimentSpec(
 
 #: Live embodiments, closed at interpreter exit: an EGL renderer left to ``__del__`` during
 #: teardown prints "Exception ignored in Renderer.__del__ ... EGLError".
-_LIVE: "weakref.WeakSet[BimanualEmbodiment]" = weakref.WeakSet()
+_LIVE: weakref.WeakSet[BimanualEmbodiment] = weakref.WeakSet()
 _EXIT_HOOK = False
 
 
@@ -260,7 +262,7 @@ class BimanualEmbodiment:
             for act, start, delta, lead in ramps:
                 data.ctrl[act] = start + f * delta + lead
             mujoco.mj_step(model, data)
-        for act, start, delta, lead in ramps:
+        for act, start, delta, _lead in ramps:
             data.ctrl[act] = start + delta  # at rest on the target until the next step
         self._step += 1
         self._update_progress()

@@ -12,7 +12,7 @@ back to its ``retry`` waypoint (a few times at most).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

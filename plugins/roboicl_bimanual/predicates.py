@@ -9,7 +9,7 @@ transition mode.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 from .suite import CUP_SIZE, Layout
 from .world import TABLE_Z, World

@@ -8,7 +8,7 @@ settings are chosen for speed (no MSAA): the VLM views do not need anti-aliasing
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np

@@ -12,13 +12,14 @@ begins (or at every call for ``track`` waypoints).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import Callable, Sequence
 
 import numpy as np
 
 from roboicl_core.geometry import mat_to_quat, quat_to_mat
 
+from .suite import COVER_SLOTS_X, Layout
 from .waypoints import (
     SLOW,
     Waypoint,
@@ -30,7 +31,6 @@ from .waypoints import (
     with_z,
     wrap,
 )
-from .suite import COVER_SLOTS_X, Layout
 from .world import World
 
 OPEN, CLOSED = 1.0, 0.0

@@ -6,7 +6,7 @@ know is written down in one place. Nothing here ever reaches an ``Observation``.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np

@@ -70,7 +70,7 @@ def install(env: Any, control_hz: float) -> None:
     if _CLASS is None:
         _CLASS = _controller_class()
     for robot in env.robots:
-        for name, part in robot.composite_controller.part_controllers.items():
+        for part in robot.composite_controller.part_controllers.values():
             if type(part).__name__ == "JointPositionController":
                 part.__class__ = _CLASS
                 part.control_period_s = 1.0 / float(control_hz)

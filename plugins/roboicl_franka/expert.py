@@ -10,8 +10,9 @@ Phase progress is measured on the robot and the objects, never on how many rows 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -121,18 +122,18 @@ def step_rows(start: np.ndarray, goal: np.ndarray, gripper: float, horizon: int,
 @dataclass
 class Phase:
     name: str
-    goal: Callable[["ScriptedExpert"], tuple[np.ndarray, float]]
+    goal: Callable[[ScriptedExpert], tuple[np.ndarray, float]]
     """(target pose7, gripper) from the current simulator state."""
-    done: Callable[["ScriptedExpert"], bool]
+    done: Callable[[ScriptedExpert], bool]
     speed_m: float = FAST_M
-    on_enter: Callable[["ScriptedExpert"], None] | None = None
+    on_enter: Callable[[ScriptedExpert], None] | None = None
 
 
 class ScriptedExpert:
     """Runs a list of phases against one ``FrankaEmbodiment``; ``plan`` never executes anything."""
 
     def __init__(self, embodiment: Any, phases: list[Phase],
-                 lost: Callable[["ScriptedExpert"], bool] | None = None) -> None:
+                 lost: Callable[[ScriptedExpert], bool] | None = None) -> None:
         self.emb = embodiment
         self._scene = embodiment.env  # the phase functions hold references into this scene
         self.phases = phases

@@ -20,7 +20,8 @@ import os
 import sys
 import warnings
 import xml.etree.ElementTree as ET
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 

@@ -8,7 +8,8 @@ Nothing here ever reaches a model request.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 

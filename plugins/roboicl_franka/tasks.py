@@ -6,8 +6,9 @@ paying for the simulator. The stage predicates that score these specs live in ``
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from roboicl_core.types import Stage, TaskSpec
 

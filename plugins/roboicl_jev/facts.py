@@ -7,8 +7,9 @@ carries proprioception, tracking residuals, controller events, the plan note and
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

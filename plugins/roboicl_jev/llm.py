@@ -17,7 +17,8 @@ from __future__ import annotations
 import json
 import os
 import time
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from roboicl_core.contracts import GateContext
 from roboicl_core.types import GateJudgment, Usage

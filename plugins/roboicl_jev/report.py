@@ -8,7 +8,8 @@ model calls, API seconds, tokens, gate votes / reused steps, and the gate's own 
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 Rows = Sequence[Mapping[str, Any]]
 

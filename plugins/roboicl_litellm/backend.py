@@ -25,7 +25,8 @@ import hashlib
 import json
 import os
 import time
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.types import ActCall, ModelReply

@@ -16,15 +16,15 @@ rerunning the same command resumes from the next one.
 
 from __future__ import annotations
 
-from roboicl_core.contracts import ModelUnavailableError
-
 import email.utils
 import json
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, TypeVar
+from typing import Any, TypeVar
 
 from roboicl_core.artifacts import redact_text
+from roboicl_core.contracts import ModelUnavailableError
 
 T = TypeVar("T")
 

@@ -17,7 +17,8 @@ realised cache hit rate on every provider.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from roboicl_core.types import Usage
 

@@ -10,14 +10,14 @@ import importlib.metadata
 
 import numpy as np
 import pytest
+from roboicl_example_plugin import arm_plugin
+from roboicl_example_plugin.tasks import MIN_CUBE_PAD_DISTANCE_M, PLACE_CUBE, make_layout
 
 from roboicl_core.contracts import Embodiment, Expert
 from roboicl_core.demo_store import record_demonstration
 from roboicl_core.horizon import horizon_for
 from roboicl_core.settings import auto_blocks
 from roboicl_core.types import TaskSpec
-from roboicl_example_plugin import arm_plugin
-from roboicl_example_plugin.tasks import MIN_CUBE_PAD_DISTANCE_M, PLACE_CUBE, make_layout
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from roboicl_example_plugin.plugin import GripperEventMemory
 
 from roboicl_core.contracts import MemorySelector
 from roboicl_core.types import ArmState, Interaction, Observation, RobotState
-from roboicl_example_plugin.plugin import GripperEventMemory
 
 
 def interaction(start: int, g0: float, g1: float) -> Interaction:

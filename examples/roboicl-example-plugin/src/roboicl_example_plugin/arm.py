@@ -17,7 +17,8 @@ import atexit
 import math
 import os
 import weakref
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless machines; must precede the mujoco import
 
@@ -192,7 +193,7 @@ def scene_xml(width: int, height: int) -> str:
 
 #: Live embodiments, closed at interpreter exit: an EGL renderer left to ``__del__`` during
 #: teardown prints "Exception ignored in Renderer.__del__ ... EGLError".
-_LIVE: "weakref.WeakSet[ExampleArm]" = weakref.WeakSet()
+_LIVE: weakref.WeakSet[ExampleArm] = weakref.WeakSet()
 _EXIT_HOOK = False
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from roboicl_core import hookimpl
 from roboicl_core.contracts import MemorySelection
