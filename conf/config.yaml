@@ -11,7 +11,7 @@ defaults:
   - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
   - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any
 
-command: run            # run | record  (set by `python -m roboicl_core record ...`)
+command: run            # run | record | export  (set by `python -m roboicl_core record ...`)
 
 tasks: null             # several tasks in one suite: tasks=all or tasks=[lift,stack] (overrides task)
 shots: 0                # K demonstrations in the TRAIN context
@@ -44,6 +44,12 @@ demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
 run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
 concurrency: 1          # episodes of the suite in flight at once, each in its own worker process
+export:                 # `python -m roboicl_core export ...`: the store's demonstrations in another format
+  format: lerobot       # lerobot (a LeRobot v3.0 dataset folder) | robomimic (one HDF5 file)
+  out: null             # where (null: exports/<embodiment>/<task>-<format>[.hdf5])
+  episodes: null        # how many stored demonstrations (null: all)
+  env_type: 1           # robomimic's env_args.type (1 robosuite, 2 gym)
+  overwrite: false      # replace an existing export
 
 hydra:
   # Run directories are named by the command's overrides, so rerunning the same command resumes
@@ -77,6 +83,8 @@ hydra:
         run (default)   evaluate a model on tasks x layouts: python -m roboicl_core embodiment=franka shots=3
         record          record scripted demonstrations: record embodiment=bimanual task=build_tower episodes=3
                         (+append=true adds more; +repair=true keeps a damaged store's good ones)
+        export          the stored demonstrations as LeRobot v3.0 or robomimic data:
+                        export embodiment=franka task=lift export.format=lerobot|robomimic export.out=DIR
         report RUN_DIR  rebuild summary.md, results.csv/json and the plots of a run
         view RUN_DIR    write (--serve: serve) the HTML episode viewer
         plugins         list the loaded plugins and what each registers

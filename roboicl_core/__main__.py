@@ -1,8 +1,9 @@
-"""Command line: ``python -m roboicl_core [run|record|report|view|plugins] key=value ...``.
+"""Command line: ``python -m roboicl_core [run|record|export|report|view|plugins] key=value ...``.
 
 ``run`` (the default) evaluates a model on tasks x layouts; ``record`` records scripted-expert
-demonstrations; ``report RUN_DIR`` rebuilds a run's summary; ``view RUN_DIR [--serve]`` writes (and
-serves) an HTML episode viewer; ``plugins`` lists what is loaded.
+demonstrations; ``export`` writes the stored ones as LeRobot or robomimic data; ``report RUN_DIR``
+rebuilds a run's summary; ``view RUN_DIR [--serve]`` writes (and serves) an HTML episode viewer;
+``plugins`` lists what is loaded.
 Everything else is Hydra: overrides, ``-m`` multiruns, ``--cfg job``, ``--info searchpath``.
 """
 
@@ -19,7 +20,7 @@ from omegaconf import DictConfig  # noqa: E402
 
 from . import plugins  # noqa: E402
 
-SUBCOMMANDS = ("run", "record", "report", "plugins", "view")
+SUBCOMMANDS = ("run", "record", "export", "report", "plugins", "view")
 
 
 def print_plugins() -> int:

@@ -98,6 +98,8 @@ def run_command(cfg: DictConfig) -> float | None:
     with _user_errors(settings.run_dir):
         if settings.command == "record":
             return _record(settings)
+        if settings.command == "export":
+            return _export(settings)
         return _run(settings, model, gate)
 
 
@@ -111,11 +113,13 @@ def _user_errors(run_dir: Any):
     from .artifacts import RunDirectoryError, redact_text
     from .demo_store import DemoIntegrityError, DemoStoreError
     from .demos import WindowSelectionError
+    from .export import ExportError
     from .requests import ImageBudgetError
 
     try:
         yield
-    except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError, RunDirectoryError) as exc:
+    except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError, RunDirectoryError,
+            ExportError) as exc:
         raise UserError(redact_text(str(exc))) from None
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRNOS:
@@ -170,6 +174,31 @@ def _record(settings: RunSettings) -> None:
         print(f"{task.embodiment}/{task.name}: {store.count(task.embodiment, task.name)} demonstrations "
               f"in {store.path(task.embodiment, task.name)}")
     return None
+
+
+def _export(settings: RunSettings) -> None:
+    from .demo_store import DemoStore
+    from .export import export_lerobot, export_robomimic
+
+    opts, store = settings.export, DemoStore(settings.demo_store)
+    embodiment = plugins.registry().get("embodiment", settings.embodiment)(**settings.embodiment_options)
+    try:
+        for task in settings.tasks:
+            spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+            trajectories = store.load(task.embodiment, task.name, spec, opts.get("episodes"))
+            fmt = opts["format"]
+            out = opts.get("out") or f"exports/{task.embodiment}/{task.name}-{fmt}" + (".hdf5" if fmt == "robomimic" else "")
+            if len(settings.tasks) > 1 and opts.get("out"):
+                out = str(Path(opts["out"]) / (task.name + (".hdf5" if fmt == "robomimic" else "")))
+            if fmt == "robomimic":
+                path = export_robomimic(trajectories, spec, out, env_type=int(opts.get("env_type", 1)),
+                                        overwrite=bool(opts.get("overwrite")))
+            else:
+                path = export_lerobot(trajectories, spec, out, instruction=task.instruction,
+                                      overwrite=bool(opts.get("overwrite")))
+            print(f"{task.embodiment}/{task.name}: {len(trajectories)} demonstrations -> {path.resolve()}")
+    finally:
+        embodiment.close()
 
 
 def run_tool(command: str, args: list[str]) -> int:

@@ -648,6 +648,16 @@ def _decode_image(value: Any, key: str) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def _exported_arms(path: Path) -> dict[str, Any] | None:
+    """The ``arms`` selectors RoboICL's LeRobot export writes into ``meta/info.json`` (else ``None``)."""
+    try:
+        info = json.loads((path / "meta" / "info.json").read_text())
+    except (OSError, ValueError):
+        return None
+    arms = (info.get("roboicl") or {}).get("arms") if isinstance(info, dict) else None
+    return dict(arms) if isinstance(arms, dict) else None
+
+
 class LeRobotSource:
     """``DemoSource`` over a LeRobot dataset folder (``codebase_version`` v2.0/v2.1 or v3.0).
 
@@ -658,7 +668,8 @@ class LeRobotSource:
     ``meta/episodes/chunk-*/file-*.parquet``. File names come from ``info.json``'s
     ``data_path``/``video_path`` templates.
 
-    LeRobot has no EE-pose convention, so ``arms`` is required: for each arm of the spec, the
+    LeRobot has no EE-pose convention, so ``arms`` is required (a dataset RoboICL exported names them
+    in ``info.json``, read when ``arms`` is not given): for each arm of the spec, the
     selectors of its EE position/orientation and joints, and optionally of absolute targets
     (``None``: the next observed pose) and of the gripper command with its open/closed values.
     Camera ``c`` reads feature ``observation.images.<c>`` unless ``cameras`` maps it. A frame's
@@ -684,6 +695,8 @@ class LeRobotSource:
     ) -> None:
         self.path = Path(path).expanduser()
         self.spec = spec
+        if arms is None:  # a dataset RoboICL exported names its own columns
+            arms = _exported_arms(self.path)
         missing = [a for a in spec.arm_names if a not in (arms or {})]
         if missing:
             raise DemoImportError(

@@ -62,6 +62,8 @@ class RunSettings:
     """``blocks_per_demo=auto``: J may be lowered to what a short demonstration holds."""
     concurrency: int = 1
     """Episodes in flight at once, each in its own worker process; not part of the fingerprint."""
+    export: dict[str, Any] = field(default_factory=dict)
+    """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
@@ -232,14 +234,23 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
                 )
 
     command = cfg.get("command", "run")
-    if command not in ("run", "record"):
-        raise ConfigError(f"command={command!r} is not valid; use run or record.")
+    if command not in ("run", "record", "export"):
+        raise ConfigError(f"command={command!r} is not valid; use run, record or export.")
+    export = dict(cfg.get("export") or {})
+    if command == "export":
+        from .export import FORMATS
+
+        if export.get("format") not in FORMATS:
+            raise ConfigError(f"export.format={export.get('format')!r} is not valid; use one of {', '.join(FORMATS)}.")
+        count = export.get("episodes")
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
+            raise ConfigError(f"export.episodes={count!r} is not valid; use null (all) or an integer >= 1.")
 
     known = {
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments", "budget", "concurrency",
+        "max_reused_segments", "budget", "concurrency", "export",
     }
     unknown = sorted(set(cfg) - known - EXTRA_KEYS)
     if unknown:
@@ -285,6 +296,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         budget=_budget(cfg.get("budget")),
         blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1),
+        export=export,
     )
 
 

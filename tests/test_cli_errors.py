@@ -58,6 +58,9 @@ CASES = [
     ("hydra.run.dir={tmp}/afile", "is a file, not a directory"),
     ("shots=1 demo_store={tmp}/afile", "writable directory"),
     ("shots=1 demo_store={tmp}/damaged", "+repair=true"),
+    ("export export.format=csv", "export.format='csv' is not valid"),
+    ("export export.episodes=0", "export.episodes=0 is not valid"),
+    ("export task=lift demo_store={tmp}/empty", "record them with"),
 ]
 
 
