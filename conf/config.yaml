@@ -7,6 +7,7 @@ defaults:
   - model: scripted     # offline privileged expert; `model=litellm model.name=...` for a real VLM
   - memory: anchored
   - gate: none
+  - demos: store         # where TRAIN demonstrations come from: store | robomimic | lerobot
   - context: null       # a (J, B) allocation preset, e.g. context=j12_b12
   - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
   - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any

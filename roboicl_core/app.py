@@ -111,6 +111,7 @@ _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, err
 def _user_errors(run_dir: Any):
     """Store, demonstration and disk problems end the run with one line naming the fix."""
     from .artifacts import RunDirectoryError, redact_text
+    from .demo_import import DemoImportError
     from .demo_store import DemoIntegrityError, DemoStoreError
     from .demos import WindowSelectionError
     from .export import ExportError
@@ -119,7 +120,7 @@ def _user_errors(run_dir: Any):
     try:
         yield
     except (DemoStoreError, DemoIntegrityError, WindowSelectionError, ImageBudgetError, RunDirectoryError,
-            ExportError) as exc:
+            ExportError, DemoImportError) as exc:
         raise UserError(redact_text(str(exc))) from None
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRNOS:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -32,6 +33,10 @@ from .demos import Trajectory
 from .geometry import pose_delta, quat_from_rotvec, quat_mul, quat_normalize, quat_to_mat
 from .images import encode_jpeg
 from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState
+
+log = logging.getLogger("roboicl")
+#: (camera, frame size) pairs already warned about being resized (once per process).
+_RESIZE_WARNED: set[tuple[str, tuple[int, ...]]] = set()
 
 ORIENTATION_FORMATS = ("quat_wxyz", "quat_xyzw", "rotvec", "euler_xyz")
 TARGET_MODES = ("auto", "absolute", "next_observation")
@@ -318,6 +323,11 @@ def build_trajectory(
                 f"{where}: camera {cam.name!r} has {0 if seq is None else len(seq)} frames for {n} "
                 f"observations; map it in `cameras`."
             )
+        shape = tuple(np.shape(seq[0])[:2]) if n else (cam.height, cam.width)
+        if shape != (cam.height, cam.width) and (cam.name, shape) not in _RESIZE_WARNED:
+            _RESIZE_WARNED.add((cam.name, shape))
+            log.warning("%s: camera %r frames are %dx%d; resized to the embodiment's %dx%d", where, cam.name,
+                        shape[1], shape[0], cam.width, cam.height)
         jpegs[cam.name] = [encode_jpeg(_fit_frame(img, cam.width, cam.height)) for img in seq]
 
     traj = Trajectory(

@@ -61,6 +61,8 @@ def fingerprint(settings: RunSettings) -> str:
         keys["plan_rows"] = settings.plan_rows
     if settings.max_reused_segments is not None:
         keys["max_reused_segments"] = settings.max_reused_segments
+    if settings.shots and settings.demos != "store":
+        keys["demos"], keys["demos_options"] = settings.demos, settings.demos_options
     if settings.shots and settings.extra.get("window_method", "uniform") != "uniform":
         keys["window_method"] = settings.extra["window_method"]
     return hashlib.sha256(json.dumps(keys, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -140,10 +142,13 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
         return None
     from .demos import build_train_bundle
 
-    store = DemoStore(settings.demo_store)
-    ensure_demonstrations(store, embodiment_factory, task, settings.shots, seed=settings.seed,
-                          progress=progress)
-    trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
+    if settings.demos == "store":
+        store = DemoStore(settings.demo_store)
+        ensure_demonstrations(store, embodiment_factory, task, settings.shots, seed=settings.seed,
+                              progress=progress)
+        trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
+    else:
+        trajectories = imported_demonstrations(settings, task, spec)
     method = "terminal_fallback" if task.terminal_fallback else settings.extra.get("window_method", "uniform")
     count = settings.blocks_per_demo
     if settings.blocks_auto:
@@ -155,6 +160,14 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
                         "instead of %d", task.embodiment, task.name, fits, horizon, fits, count)
             count = fits
     return build_train_bundle(trajectories, spec, horizon, count, method=method)
+
+
+def imported_demonstrations(settings: RunSettings, task: TaskSpec, spec: Any) -> list[Any]:
+    """The first ``shots`` demonstrations of ``demos=<source>`` (robomimic, LeRobot), as trajectories."""
+    options = {k: v for k, v in settings.demos_options.items() if v is not None}
+    source = plugins.registry().get("demo_source", settings.demos)(
+        spec=spec, task=task.name, embodiment=task.embodiment, count=settings.shots, **options)
+    return list(source.trajectories())
 
 
 def make_model(settings: RunSettings) -> Any:

@@ -62,6 +62,9 @@ class RunSettings:
     """``blocks_per_demo=auto``: J may be lowered to what a short demonstration holds."""
     concurrency: int = 1
     """Episodes in flight at once, each in its own worker process; not part of the fingerprint."""
+    demos: str = "store"
+    """Where TRAIN demonstrations come from: ``store`` (recorded here) or a ``demo_source`` plugin."""
+    demos_options: dict[str, Any] = field(default_factory=dict)
     export: dict[str, Any] = field(default_factory=dict)
     """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
 
@@ -161,6 +164,12 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     registry.get("memory", memory_name or "?")
     gate_name, gate_opts = _options(cfg.get("gate"))
     registry.get("gate", gate_name or "none")
+    demos_name, demos_opts = _options(cfg.get("demos"))
+    demos_name = demos_name or "store"
+    if demos_name != "store":
+        registry.get("demo_source", demos_name)
+        if demos_opts.get("path") in (None, "", "???"):
+            raise ConfigError(f"demos={demos_name} needs demos.path=<the dataset>; or use demos=store.")
 
     shots = _int(cfg, "shots", 0)
     j = cfg.get("blocks_per_demo", "auto")
@@ -250,7 +259,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments", "budget", "concurrency", "export",
+        "max_reused_segments", "budget", "concurrency", "export", "demos",
     }
     unknown = sorted(set(cfg) - known - EXTRA_KEYS)
     if unknown:
@@ -297,6 +306,8 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1),
         export=export,
+        demos=demos_name,
+        demos_options=demos_opts,
     )
 
 

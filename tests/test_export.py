@@ -101,3 +101,48 @@ def test_an_existing_export_is_not_overwritten_unless_asked(tmp_path):
     export_robomimic(_demos(spec, 1), spec, tmp_path / "d.hdf5", overwrite=True)
     with pytest.raises(ExportError, match="record some first"):
         export_lerobot([], spec, tmp_path / "empty")
+
+
+def _train_rows(run_dir):
+    """The act rows of every TRAIN window in the first request of each episode."""
+    out = []
+    for req in sorted(run_dir.glob("episodes/*/requests/0000.json")):
+        doc = json.loads(req.read_text())
+        for m in doc["messages"]:
+            if m.get("type") == "tool_call" and m.get("call_id", "").startswith("train"):
+                out.append(json.loads(m["arguments"])["actions"])
+    return out
+
+
+@pytest.mark.parametrize("fmt", ["lerobot", "robomimic"])
+def test_a_run_takes_its_train_windows_from_an_exported_dataset(third_party, tmp_path, fmt):
+    import toy_plugin
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    from roboicl_core import plugins
+    from roboicl_core.demo_store import DemoStore
+    from roboicl_core.evaluate import run_suite
+    from roboicl_core.settings import resolve
+
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+
+    def settings(run_dir, *extra):
+        with initialize_config_module("roboicl_conf", version_base="1.3"):
+            cfg = compose("config", overrides=["embodiment=toy_arm", "layouts=1", "video=false", "shots=2",
+                                               "blocks_per_demo=2", "horizon=2", f"run_dir={run_dir}",
+                                               f"demo_store={tmp_path / 'store'}", *extra])
+        return resolve(OmegaConf.to_container(cfg, resolve=True), plugins.registry())
+
+    run_suite(settings(tmp_path / "from_store"), progress=False)  # records two demonstrations
+    s = settings(tmp_path / "unused")
+    task = s.tasks[0]
+    from toy_arm import TOY_ARM_SPEC as spec
+
+    demos = DemoStore(tmp_path / "store").load(task.embodiment, task.name, spec, 2)
+    out = tmp_path / ("export.hdf5" if fmt == "robomimic" else "export")
+    (export_robomimic if fmt == "robomimic" else export_lerobot)(demos, spec, out)
+    run_suite(settings(tmp_path / "from_export", f"demos={fmt}", f"demos.path={out}"), progress=False)
+    a, b = _train_rows(tmp_path / "from_store"), _train_rows(tmp_path / "from_export")
+    assert a and len(a) == len(b)
+    np.testing.assert_allclose(np.asarray(b, float), np.asarray(a, float), atol=1e-6)

@@ -44,3 +44,13 @@ def test_non_editable_wheel_install_runs_the_cli(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
     assert cfg.returncode == 0, cfg.stderr
     assert "shots: 3" in cfg.stdout and "name: first_recent" in cfg.stdout
+
+
+def test_every_config_group_folder_ships_in_the_wheel():
+    import tomllib
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())
+    setuptools = project["tool"]["setuptools"]
+    groups = {f"roboicl_conf.{p.name}" for p in (REPO / "conf").iterdir() if p.is_dir() and any(p.glob("*.yaml"))}
+    assert groups <= set(setuptools["packages"]), groups - set(setuptools["packages"])
+    assert groups <= set(setuptools["package-data"]), groups - set(setuptools["package-data"])
