@@ -1,0 +1,42 @@
+"""The README documents what the config holds, and points only inside the repository."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / "README.md").read_text()
+
+
+def _knob_table() -> str:
+    start = README.index("## Knobs")
+    return README[start:README.index("\n## ", start + 1)]
+
+
+def test_every_top_level_knob_and_config_group_is_in_the_knobs_table():
+    config = yaml.safe_load((REPO / "conf" / "config.yaml").read_text())
+    groups = {next(iter(d)).replace("optional ", "") for d in config["defaults"] if isinstance(d, dict)}
+    knobs = (set(config) - {"defaults", "hydra"}) | groups
+    documented = set(re.findall(r"`([a-z_]+)[`.=]", _knob_table()))
+    assert knobs - documented == set(), f"knobs missing from the README table: {sorted(knobs - documented)}"
+
+
+def test_every_option_of_a_nested_knob_is_in_the_table():
+    config = yaml.safe_load((REPO / "conf" / "config.yaml").read_text())
+    table = _knob_table()
+    for parent in ("budget", "export"):
+        for key in config[parent]:
+            assert f"`{parent}.{key}`" in table, f"{parent}.{key} is not in the README knobs table"
+
+
+def test_readme_and_docs_links_resolve_inside_the_repository():
+    for doc in [REPO / "README.md", *(REPO / "docs").glob("*.md")]:
+        text = doc.read_text()
+        assert "../shared" not in text, f"{doc.name} points outside the repository"
+        for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
+            if target.startswith(("http://", "https://", "mailto:")):
+                continue
+            assert (doc.parent / target).exists(), f"{doc.name} links {target}, which is not in the repository"
