@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# A paper ablation as a Hydra multirun: anchored memory against first + recent at K=1, J=B=12
-# (conf/experiment/memory_selector.yaml), on the Franka Panda's PickPlaceCan task (its demonstrations are long
+# A paper ablation as a Hydra multirun: anchored memory against first + recent at K=1, J=B=12, plus
+# anchored_append (conf/experiment/memory_selector.yaml), on the Franka Panda's PickPlaceCan task (its demonstrations are long
 # enough for J=12 windows of H=5 at the Panda's 1 cm bound; Lift's, about 42 steps, are not).
 #
 #   bash examples/multirun_ablation.sh                              # offline scripted model, 2 layouts

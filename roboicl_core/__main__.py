@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -65,7 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         return run_tool(command, args)
     if command == "view":
         from . import viewer
+        from .sweep import is_sweep, write_comparison
 
+        if args and is_sweep(args[0]) and not args[1:]:
+            write_comparison(args[0], pages=True)
+            print(f"wrote {Path(args[0]) / 'comparison.html'}")
+            return 0
         return viewer.main(args[0] if args else None, args[1:])
     # A literal key on the command line is a secret from the first line Hydra logs.
     from .artifacts import install_log_redaction, register_secrets

@@ -207,6 +207,17 @@ def run_tool(command: str, args: list[str]) -> int:
         print(f"usage: python -m roboicl_core {command} RUN_DIR", file=sys.stderr)
         return 2
     run_dir = Path(args[0])
+    from .sweep import is_sweep
+
+    if is_sweep(run_dir):
+        from .report import write_reports
+        from .sweep import comparison_markdown, write_comparison
+
+        for results in sorted(run_dir.glob("*/results.jsonl")):
+            write_reports(results.parent)
+        print(comparison_markdown(write_comparison(run_dir)), end="")
+        print(f"wrote {run_dir / 'comparison.md'}")
+        return 0
     if not (run_dir / "results.jsonl").exists():
         print(f"roboicl: error: {run_dir} holds no results.jsonl; pass a run directory "
               f"(runs/... or multirun/.../N).", file=sys.stderr)

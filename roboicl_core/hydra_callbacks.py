@@ -8,58 +8,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from .artifacts import atomic_write_json, atomic_write_text, read_jsonl
-from .report import summarise
-
-
-def gather(sweep_dir: str | Path) -> list[dict[str, Any]]:
-    """One summary row per job directory (``<sweep>/<overrides>/results.jsonl``)."""
-    sweep_dir = Path(sweep_dir)
-    rows = []
-    for results in sorted(sweep_dir.glob("*/results.jsonl")):
-        episodes = read_jsonl(results)
-        if not episodes:
-            continue
-        s = summarise(episodes)
-        first = episodes[0]
-        rows.append({
-            "job": results.parent.name,
-            "shots": first["shots"],
-            "blocks_per_demo": first["blocks_per_demo"],
-            "memory_slots": first["memory_slots"],
-            "memory": first["memory"],
-            "gate": first["gate"],
-            "model": first["model"],
-            "episodes": s["episodes"],
-            "overall": s["overall"],
-            "tasks": {k: v["mean_score"] for k, v in s["tasks"].items()},
-            "model_calls": s["resources"]["model_calls"],
-            "tokens_in": s["resources"]["tokens_in"],
-            "tokens_cached": s["resources"]["tokens_cached"],
-            "wall_seconds": s["resources"]["wall_seconds"],
-        })
-    return rows
-
-
-def comparison_markdown(rows: list[dict[str, Any]]) -> str:
-    tasks = sorted({t for r in rows for t in r["tasks"]})
-    head = ["job", "K", "J", "B", "memory", "gate", "episodes", "Overall", *tasks, "calls", "tokens in",
-            "cached", "wall s"]
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = [r["job"], r["shots"], r["blocks_per_demo"], r["memory_slots"], r["memory"], r["gate"],
-                 r["episodes"], f"{r['overall']:.1f}" if r["overall"] is not None else "-",
-                 *[f"{r['tasks'][t]:.1f}" if r["tasks"].get(t) is not None else "-" for t in tasks],
-                 r["model_calls"], r["tokens_in"], r["tokens_cached"], f"{r['wall_seconds']:.1f}"]
-        out.append("| " + " | ".join(str(c) for c in cells) + " |")
-    return "# Multirun comparison\n\n" + "\n".join(out) + "\n"
-
-
-def write_comparison(sweep_dir: str | Path) -> list[dict[str, Any]]:
-    rows = gather(sweep_dir)
-    atomic_write_json(Path(sweep_dir) / "comparison.json", rows)
-    atomic_write_text(Path(sweep_dir) / "comparison.md", comparison_markdown(rows))
-    return rows
+from .artifacts import atomic_write_text
+from .sweep import comparison_markdown, write_comparison
 
 
 class GatherResults(Callback):

@@ -93,9 +93,9 @@ def test_multirun_ablation_then_rebuild_report(tmp_path):
                 "embodiment.height=96", "video=false", f"hydra.sweep.dir={sweep}"], tmp_path, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     jobs = sorted(p.parent for p in sweep.glob("*/results.jsonl"))
-    assert [j.name.split("memory=")[1].split(",")[0] for j in jobs] == ["anchored", "first_recent"]
+    assert [j.name.split("memory=")[1].split(",")[0] for j in jobs] == ["anchored", "anchored_append", "first_recent"]
     table = (sweep / "comparison.md").read_text()
-    assert "| anchored |" in table and "| first_recent |" in table
+    assert "| anchored |" in table and "| first_recent |" in table and "| anchored_append |" in table
 
     for stale in (sweep / "comparison.md", *(j / "summary.md" for j in jobs), jobs[0] / "results.csv"):
         stale.unlink()

@@ -102,3 +102,26 @@ def test_report_uses_the_latest_settings_only(tmp_path):
     append_jsonl(tmp_path / "results.jsonl", row("lift", "Open", 0, 100, fingerprint="new"))
     assert write_reports(tmp_path, plots=False)["overall"] == 100
     assert len(read_jsonl(tmp_path / "results.jsonl")) == 2  # nothing is deleted
+
+
+def test_a_sweep_comparison_lists_jobs_in_launch_order_with_the_knobs_that_differ(tmp_path):
+    from roboicl_core.sweep import comparison_html, gather
+
+    jobs = (("gate=none,shots=1", 0, ["gate=none", "shots=1"], [100, 50]),
+            ("gate=jev,shots=1", 1, ["gate=jev", "shots=1"], [100, 100]))
+    for name, num, overrides, scores in reversed(jobs):  # directory names sort the other way
+        job = tmp_path / name
+        for layout, score in enumerate(scores):
+            append_jsonl(job / "results.jsonl", row("lift", "Open", layout, score, cost_usd=0.25))
+        (job / ".hydra").mkdir()
+        (job / ".hydra" / "hydra.yaml").write_text(f"hydra:\n  job:\n    num: {num}\n")
+        (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    rows = gather(tmp_path)
+    assert [r["job"] for r in rows] == ["gate=none,shots=1", "gate=jev,shots=1"]  # the baseline first
+    assert [r["knobs"] for r in rows] == [{"gate": "none"}, {"gate": "jev"}]  # shots is the same: left out
+    assert rows[0]["overall"] == 75 and rows[0]["score_std"] == 25 and rows[0]["success_rate"] == 0.5
+    assert rows[1]["cost_usd"] == 0.5 and rows[1]["cached_share"] == 0.5
+    md = write_comparison(tmp_path) and (tmp_path / "comparison.md").read_text()
+    assert "| gate=none | 0 |" in md and "75.0 ± 25.0" in md and md.index("gate=none") < md.index("gate=jev")
+    page = comparison_html(rows, {"gate=jev,shots=1": "gate=jev,shots=1/viewer.html"})
+    assert '<a href="gate=jev,shots=1/viewer.html">gate=jev</a>' in page

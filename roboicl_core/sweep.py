@@ -1,0 +1,160 @@
+"""A multirun sweep as one comparison: one row per job, the knobs that differ, scores with spread.
+
+``gather`` reads every job directory of a sweep (``<sweep>/<overrides>/results.jsonl``); rows come in the
+order Hydra launched the jobs (``.hydra/hydra.yaml``'s job number), so the first value of each swept
+knob, usually the baseline, comes first. ``comparison.md`` and ``comparison.json`` are written when a
+sweep ends (``hydra_callbacks``) and by ``report SWEEP_DIR``; ``view SWEEP_DIR`` also writes
+``comparison.html``, linking each job's episode pages.
+
+Wall time is the job's: from its ``provenance.json`` (written when its suite starts) to its last
+``results.jsonl`` line, not the sum of its episodes' walls (episodes may run in parallel).
+"""
+
+from __future__ import annotations
+
+import html
+import statistics
+from pathlib import Path
+from typing import Any
+
+from .artifacts import atomic_write_json, atomic_write_text, read_jsonl
+from .report import summarise
+
+
+def is_sweep(path: str | Path) -> bool:
+    path = Path(path)
+    return path.is_dir() and not (path / "results.jsonl").exists() and any(path.glob("*/results.jsonl"))
+
+
+def _job_meta(job: Path) -> tuple[int, list[str]]:
+    import yaml
+
+    number, overrides = 1 << 30, []
+    try:
+        number = int(yaml.safe_load((job / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]["num"])
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        pass
+    try:
+        overrides = [str(o) for o in yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text()) or []]
+    except (OSError, yaml.YAMLError):
+        pass
+    return number, overrides
+
+
+def _wall(job: Path) -> float | None:
+    try:
+        return (job / "results.jsonl").stat().st_mtime - (job / "provenance.json").stat().st_mtime
+    except OSError:
+        return None
+
+
+def gather(sweep_dir: str | Path) -> list[dict[str, Any]]:
+    """One summary row per job directory, in launch order."""
+    sweep_dir = Path(sweep_dir)
+    found = []
+    for results in sweep_dir.glob("*/results.jsonl"):
+        episodes = read_jsonl(results)
+        if episodes:
+            found.append((*_job_meta(results.parent), results.parent.name, results.parent, episodes))
+    found.sort(key=lambda x: (x[0], x[2]))
+    given = [dict(o.lstrip("+~").partition("=")[::2] for o in overrides) for _, overrides, *_rest in found]
+    keys = sorted({k for g in given for k in g})
+    differ = [k for k in keys if len({g.get(k, "(default)") for g in given}) > 1]
+    rows = []
+    for (_, _overrides, name, job, episodes), job_given in zip(found, given):
+        s = summarise(episodes)
+        first = episodes[0]
+        scores = [float(e["score"]) for e in episodes]
+        costs = [e.get("cost_usd") for e in episodes]
+        res = s["resources"]
+        rows.append({
+            "job": name,
+            "knobs": {k: job_given.get(k, "(default)") for k in differ},
+            "shots": first["shots"],
+            "blocks_per_demo": first["blocks_per_demo"],
+            "memory_slots": first["memory_slots"],
+            "memory": first["memory"],
+            "gate": first["gate"],
+            "model": first["model"],
+            "episodes": s["episodes"],
+            "overall": s["overall"],
+            "score_std": statistics.pstdev(scores) if len(scores) > 1 else 0.0,
+            "success_rate": sum(1 for e in episodes if e["success"]) / len(episodes),
+            "tasks": {k: v["mean_score"] for k, v in s["tasks"].items()},
+            "model_calls": res["model_calls"],
+            "tokens_in": res["tokens_in"],
+            "tokens_cached": res["tokens_cached"],
+            "cached_share": res["cache_hit_rate"],
+            "tokens_estimated": res["tokens_estimated"],
+            "cost_usd": sum(costs) if costs and all(c is not None for c in costs) else None,
+            "wall_seconds": res["wall_seconds"],
+            "job_wall_seconds": _wall(job),
+        })
+    return rows
+
+
+def _cells(r: dict[str, Any], tasks: list[str]) -> list[str]:
+    knobs = ", ".join(f"{k}={v}" for k, v in r["knobs"].items()) or r["job"]
+    share = "-" if r["cached_share"] is None else f"{r['cached_share']:.3f}" + (" (est.)" if r["tokens_estimated"] else "")
+    return [
+        knobs, *(str(r[k]) for k in ("shots", "blocks_per_demo", "memory_slots", "memory", "gate", "episodes")),
+        "-" if r["overall"] is None else f"{r['overall']:.1f} ± {r['score_std']:.1f}",
+        *[f"{r['tasks'][t]:.1f}" if r["tasks"].get(t) is not None else "-" for t in tasks],
+        f"{r['success_rate']:.2f}", str(r["model_calls"]), str(r["tokens_in"]), share,
+        "-" if r["cost_usd"] is None else f"{r['cost_usd']:.2f}",
+        "-" if r["job_wall_seconds"] is None else f"{r['job_wall_seconds']:.1f}",
+    ]
+
+
+def _head(tasks: list[str]) -> list[str]:
+    return ["job (knobs that differ)", "K", "J", "B", "memory", "gate", "n", "Overall ± std", *tasks, "success",
+            "calls", "tokens in", "cached share", "cost USD", "job wall s"]
+
+
+def comparison_markdown(rows: list[dict[str, Any]]) -> str:
+    tasks = sorted({t for r in rows for t in r["tasks"]})
+    head = _head(tasks)
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(_cells(r, tasks)) + " |" for r in rows]
+    note = ("\nOverall is the unweighted mean of task means; ± is the standard deviation of episode scores. "
+            "Rows in launch order (the first value of a swept knob first). Job wall time runs from the "
+            "job's start to its last finished episode.\n")
+    return "# Multirun comparison\n\n" + "\n".join(out) + "\n" + note
+
+
+def comparison_html(rows: list[dict[str, Any]], links: dict[str, str]) -> str:
+    tasks = sorted({t for r in rows for t in r["tasks"]})
+    esc = html.escape
+    head = "".join(f"<th>{esc(h)}</th>" for h in _head(tasks))
+    body = []
+    for r in rows:
+        cells = _cells(r, tasks)
+        first = f'<a href="{esc(links[r["job"]])}">{esc(cells[0])}</a>' if r["job"] in links else esc(cells[0])
+        body.append("<tr><td>" + first + "</td>" + "".join(f"<td>{esc(c)}</td>" for c in cells[1:]) + "</tr>")
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>RoboICL sweep</title><style>"
+            "body{font:14px system-ui,sans-serif;margin:2em}table{border-collapse:collapse}"
+            "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child"
+            "{text-align:left}th{background:#f4f4f4}</style></head><body><h1>Multirun comparison</h1>"
+            f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            "<p>Overall is the unweighted mean of task means; ± is the standard deviation of episode scores. "
+            "Each job links its episode pages.</p></body></html>")
+
+
+def write_comparison(sweep_dir: str | Path, pages: bool = False) -> list[dict[str, Any]]:
+    """``comparison.json`` and ``.md`` (and, with ``pages``, each job's viewer plus ``comparison.html``)."""
+    sweep_dir = Path(sweep_dir)
+    rows = gather(sweep_dir)
+    atomic_write_json(sweep_dir / "comparison.json", rows)
+    atomic_write_text(sweep_dir / "comparison.md", comparison_markdown(rows))
+    if pages:
+        from .viewer import write_report
+
+        links = {}
+        for r in rows:
+            index = write_report(sweep_dir / r["job"])
+            links[r["job"]] = str(Path(index).resolve().relative_to(sweep_dir.resolve()))
+        atomic_write_text(sweep_dir / "comparison.html", comparison_html(rows, links))
+    return rows
+
+
+__all__ = ["comparison_html", "comparison_markdown", "gather", "is_sweep", "write_comparison"]
