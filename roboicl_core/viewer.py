@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
+from . import request_diff
 from .artifacts import atomic_write_text, read_jsonl
 from .grammar import END_OF_REFERENCE
 from .report import summarise
@@ -97,6 +98,8 @@ class CallView:
     arguments_error: str = ""
     score_before: dict[str, Any] | None = None
     score_after: dict[str, Any] | None = None
+    changes: Any = None
+    """``request_diff.RequestDiff`` against the previous call's request (``None`` for the first)."""
 
     @property
     def kind(self) -> str:
@@ -271,10 +274,14 @@ def load_episode(run_dir: str | os.PathLike, key: str, row: dict[str, Any] | Non
     indices = sorted({int(p.stem) for d in ("requests", "replies") for p in (ep_dir / d).glob("[0-9]*.json")
                       if p.stem.isdigit()} | {i for i in receipts if i >= 0})
     calls = []
+    previous: dict[str, Any] | None = None
     for i in indices:
         req = _read_json(ep_dir / "requests" / f"{i:04d}.json")
         call = CallView(i, parse_request(req) if isinstance(req, dict) else None,
                         _read_json(ep_dir / "replies" / f"{i:04d}.json"), receipts.get(i, []))
+        if isinstance(req, dict):
+            call.changes = request_diff.diff(previous, req) if previous is not None else None
+            previous = req
         _parse_arguments(call)
         if call.request is not None:
             call.score_before = _score_at(progress, call.request.step)
@@ -542,6 +549,8 @@ dl{margin:0;display:grid;grid-template-columns:max-content 1fr;gap:2px 12px;font
 dt{color:var(--muted)}dd{margin:0;word-break:break-word}
 .exnote{font-style:italic}
 details{margin-top:6px}summary{cursor:pointer;color:var(--accent);font-size:12.5px}
+details.diff ul{margin:4px 0;padding-left:18px;font:11.5px ui-monospace,monospace}
+details.diff li.add{color:#1e7d3a}details.diff li.drop{color:#a33}
 pre{background:#f3f5f7;border:1px solid var(--line);border-radius:6px;padding:8px;font-size:11.5px;
 max-height:340px;overflow:auto;white-space:pre-wrap;word-break:break-word}
 #lightbox{position:fixed;inset:0;background:rgba(10,14,20,.88);display:none;align-items:center;
@@ -724,6 +733,8 @@ def _call_html(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | N
     if usage.get("latency_s") is not None:
         head.append(f'<span class="kv">latency <b>{float(usage["latency_s"]):.2f} s</b></span>')
     parts = [f'<section class="call" id="call-{call.index}"><div class="callhead">{"".join(head)}</div>']
+    if call.changes is not None:
+        parts.append(_diff_html(call.changes, call.index))
     prefix = "../../blobs/"
     if req is not None:
         if req.train:
@@ -784,6 +795,16 @@ def _call_html(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | N
     return "".join(parts)
 
 
+def _diff_html(change: Any, index: int) -> str:
+    """What this request changed against the previous one (collapsed): shared prefix, new, dropped."""
+    items = [f'<li class="add">+ {esc(s)}</li>' for s in change.added]
+    items += [f'<li class="drop">− {esc(s)}</li>' for s in change.dropped]
+    note = " · instructions or tool changed" if change.instructions_changed else ""
+    return (f'<details class="diff"><summary>request vs call {index - 1}: first {change.shared_prefix} messages '
+            f'shared, {len(change.added)} new, {len(change.dropped)} dropped{note}</summary>'
+            f'<ul>{"".join(items) or "<li>nothing changed</li>"}</ul></details>')
+
+
 def _calls_table(view: EpisodeView) -> str:
     """One line per call, linking to its card: the episode at a glance."""
     out = ['<div class="calls"><table id="calls"><tr><th class="n">call</th><th class="n">step</th>'
@@ -838,6 +859,11 @@ def episode_html(view: EpisodeView, run_title: str) -> str:
         top.append(_calls_table(view))
     body.append(f'<div class="top">{"".join(top)}</div>' if top else "")
     body.append("<h2>Score and calls</h2>" + score_strip(view, row.get("step_limit")))
+    first_request = next((c.request for c in view.calls if c.request is not None), None)
+    if first_request is not None and first_request.instructions:
+        body.append(f'<details class="instructions"><summary>Instructions the model read '
+                    f'({len(first_request.instructions):,} characters, the same in every request)</summary>'
+                    f'<pre>{esc(first_request.instructions)}</pre></details>')
     first = next((c.request for c in view.calls if c.request is not None and c.request.train), None)
     train_ref = first.train_signature if first else None
     if first is not None:

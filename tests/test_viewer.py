@@ -257,6 +257,11 @@ def test_pages_render_in_headless_chromium(run_dir, tmp_path):
     assert console == []
     cards = call_image_classes(dom)
     assert len(cards) == 6
+    # The instruction text the model read, and what each request changed against the previous one.
+    assert re.search(r'<details class="instructions"><summary>Instructions the model read.*?</summary><pre>', dom,
+                     flags=re.S)
+    diffs = re.findall(r"request vs call (\d+): first (\d+) messages shared, (\d+) new", dom)
+    assert [int(d[0]) for d in diffs] == list(range(5)) and all(int(d[2]) > 0 for d in diffs)
     first = cards[0]  # TRAIN is shown once above; the first call carries its current observation
     assert first and all("loaded" in c for c in first), first
     assert not any("missing" in c for card in cards for c in card)
@@ -312,3 +317,34 @@ def test_rerun_recording_of_an_episode(run_dir, tmp_path):
                 assert by_step[end] == pytest.approx(r["last_submitted_command"]["ee_pose"], abs=1e-5)
     with pytest.raises(ValueError, match="is not an episode"):
         viewer.export_rerun(run_dir, "nope")
+
+
+@pytest.mark.slow
+def test_a_sweep_page_renders_in_headless_chromium_and_links_each_job(run_dir, tmp_path):
+    if chromium_binary() is None:
+        pytest.skip("Chromium is not installed (apt-get install chromium); .ci/run installs it")
+    from roboicl_core.sweep import write_comparison
+
+    sweep = tmp_path / "sweep"
+    for name in ("memory=anchored", "memory=first_recent"):
+        shutil.copytree(run_dir, sweep / name)
+    rows = write_comparison(sweep, pages=True)
+    assert len(rows) == 2
+    dom, console = chromium((sweep / "comparison.html").as_uri(), tmp_path, "--dump-dom")
+    assert console == []
+    links = re.findall(r'<a href="([^"]+)">', dom)
+    assert len(links) == 2 and all((sweep / link).exists() for link in links)
+
+
+def test_a_request_diff_names_what_is_shared_new_and_dropped():
+    from roboicl_core.request_diff import diff
+
+    def user(text):
+        return {"role": "user", "parts": [{"type": "text", "text": text}]}
+
+    old = {"instructions": "I", "tool": {}, "messages": [user("task"), user("obs 0"), user("obs 5")]}
+    new = {"instructions": "I", "tool": {}, "messages": [user("task"), user("gap 0-5"), user("obs 5"), user("obs 10")]}
+    d = diff(old, new)
+    assert d.shared_prefix == 1 and not d.instructions_changed
+    assert d.added == ["user: gap 0-5", "user: obs 10"] and d.dropped == ["user: obs 0"]
+    assert diff(new, new).added == [] and diff(new, new).shared_prefix == 4
