@@ -45,6 +45,10 @@ demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
 run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
 concurrency: 1          # episodes of the suite in flight at once, each in its own worker process
+tracking:               # log episodes and the run summary to an experiment tracker (extra: roboicl[tracking])
+  mlflow: false         # true: every episode a nested MLflow run, the run's summary, config and reports
+  uri: null             # null: $MLFLOW_TRACKING_URI, else ./mlruns
+  experiment: roboicl
 export:                 # `python -m roboicl_core export ...`: the store's demonstrations in another format
   format: lerobot       # lerobot (a LeRobot v3.0 dataset folder) | robomimic (one HDF5 file)
   out: null             # where (null: exports/<embodiment>/<task>-<format>[.hdf5])

@@ -278,7 +278,8 @@ class EpisodeRunner:
 
     def context(self, task: TaskSpec, layout: int) -> dict[str, Any]:
         return {"task": task, "layout": layout, "seed": self.settings.seed, "run_dir": str(self.settings.run_dir),
-                "key": episode_key(task.name, layout, self.settings.shots, self.settings.seed)}
+                "key": episode_key(task.name, layout, self.settings.shots, self.settings.seed),
+                "settings": self.settings}
 
     def close(self) -> None:
         if self.embodiment is not None:

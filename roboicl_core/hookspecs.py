@@ -64,3 +64,8 @@ def roboicl_episode_start(context: Any) -> None:
 @hookspec
 def roboicl_episode_end(context: Any, result: Any) -> None:
     """Observer: an episode finished with ``result`` (its per-episode result record)."""
+
+
+@hookspec
+def roboicl_run_end(context: Any) -> None:
+    """Observer: a suite finished and its reports are written (context: run_dir, settings, rows, summary)."""

@@ -66,6 +66,8 @@ class RunSettings:
     """Where TRAIN demonstrations come from: ``store`` (recorded here) or a ``demo_source`` plugin."""
     demos_options: dict[str, Any] = field(default_factory=dict)
     export: dict[str, Any] = field(default_factory=dict)
+    tracking: dict[str, Any] = field(default_factory=dict)
+    """``tracking.*`` (mlflow, uri, experiment): what the tracking plugin logs to."""
     """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
@@ -246,6 +248,12 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     if command not in ("run", "record", "export"):
         raise ConfigError(f"command={command!r} is not valid; use run, record or export.")
     export = dict(cfg.get("export") or {})
+    tracking = dict(cfg.get("tracking") or {})
+    if tracking.get("mlflow"):
+        import importlib.util
+
+        if importlib.util.find_spec("mlflow") is None:
+            raise ConfigError("tracking.mlflow=true needs MLflow; install the extra: pip install 'roboicl[tracking]'.")
     if command == "export":
         from .export import FORMATS
 
@@ -259,7 +267,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
         "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
         "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments", "budget", "concurrency", "export", "demos",
+        "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking",
     }
     unknown = sorted(set(cfg) - known - EXTRA_KEYS)
     if unknown:
@@ -306,6 +314,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1),
         export=export,
+        tracking=tracking,
         demos=demos_name,
         demos_options=demos_opts,
     )
