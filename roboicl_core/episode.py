@@ -264,13 +264,14 @@ class EpisodeLoop:
                  image_cache: Any = None, recorder: EpisodeRecorder | None = None,
                  before_act: Callable[[Any, dict], str | None] | None = None, episode_id: str = "",
                  prefix_check: Callable[[Request, Request], bool] | None = None,
-                 gate: Gate | None = None) -> None:
+                 gate: Gate | None = None, rate_limit: Any = None) -> None:
         self.t0 = time.perf_counter()
         self.embodiment, self.task, self.layout, self.seed = embodiment, task, layout, seed
         self.model, self.selector, self.settings = model, selector, settings
         self.train, self.image_cache, self.episode_id = train, image_cache, episode_id
         self.rec: EpisodeRecorder = recorder or NullRecorder()
         self.before_act, self.prefix_check, self.gate = before_act, prefix_check, gate
+        self.rate_limit = rate_limit  # ratelimit.SharedRateLimit: waits until the provider budget allows a call
         self.spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
         self.step_limit = settings.step_limit or task.step_limit
         self.horizon = resolve_horizon(settings.horizon, self.step_limit)
@@ -363,6 +364,8 @@ class EpisodeLoop:
         self.rec.request(t.calls, request)
         t.images.append(request.image_count)
         t.shares.append(request.cacheable_share)
+        if self.rate_limit is not None:
+            self.rate_limit.acquire(request.estimated_tokens)
         reply = self.model.propose(request)
         self.rec.reply(t.calls, reply)
         t.usage += reply.usage
@@ -486,7 +489,7 @@ def run_episode(
     """Run one episode of ``task`` on ``layout`` and return its result; never raises on model output.
 
     ``options`` are ``EpisodeLoop``'s: ``train``, ``image_cache``, ``recorder``, ``before_act``,
-    ``episode_id``, ``prefix_check`` and ``gate`` (with ``settings.plan_rows`` above H it may approve
+    ``episode_id``, ``prefix_check``, ``rate_limit`` and ``gate`` (with ``settings.plan_rows`` above H it may approve
     running the next segment of the current plan without a model call; ``None`` or ``gate=none``
     replans after every segment).
     """

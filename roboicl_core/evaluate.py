@@ -232,6 +232,13 @@ class EpisodeRunner:
         self.fingerprint = fingerprint(settings)
         self.embodiment: Any = None
         self.cache = ImageCache()
+        self.rate_limit = None
+        if any(v is not None for v in settings.rate_limits.values()):
+            from .ratelimit import SharedRateLimit
+
+            self.rate_limit = SharedRateLimit(Path(settings.run_dir) / ".rate_limit.json",
+                                              settings.rate_limits.get("max_requests_per_minute"),
+                                              settings.rate_limits.get("max_tokens_per_minute"))
         self.trains: dict[str, Any] = {}
 
     def _before_act(self, chunk: Any, context: dict) -> str | None:
@@ -270,7 +277,7 @@ class EpisodeRunner:
                                 max_corrections=settings.max_corrections, plan_rows=settings.plan_rows,
                                 max_reused_segments=settings.max_reused_segments, budget=settings.budget),
                 train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
-                episode_id=key, prefix_check=prefix_is_stable, gate=self.gate,
+                episode_id=key, prefix_check=prefix_is_stable, gate=self.gate, rate_limit=self.rate_limit,
             )
         finally:
             recorder.close()

@@ -66,6 +66,8 @@ class RunSettings:
     """Where TRAIN demonstrations come from: ``store`` (recorded here) or a ``demo_source`` plugin."""
     demos_options: dict[str, Any] = field(default_factory=dict)
     export: dict[str, Any] = field(default_factory=dict)
+    rate_limits: dict[str, Any] = field(default_factory=dict)
+    """``model.max_requests_per_minute`` / ``model.max_tokens_per_minute``, shared by all workers of the run."""
     tracking: dict[str, Any] = field(default_factory=dict)
     """``tracking.*`` (mlflow, uri, experiment): what the tracking plugin logs to."""
     """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
@@ -162,6 +164,11 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
 
     model_name, model_opts = _options(cfg.get("model"))
     registry.get("model", model_name or "?")
+    # Provider limits are the run's (shared by its worker processes), not a backend option.
+    rate_limits = {k: model_opts.pop(k) for k in RATE_KNOBS if k in model_opts}
+    for key, value in rate_limits.items():
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ConfigError(f"model.{key}={value!r} is not valid; use null (no limit) or an integer >= 1.")
     memory_name, memory_opts = _options(cfg.get("memory"))
     registry.get("memory", memory_name or "?")
     gate_name, gate_opts = _options(cfg.get("gate"))
@@ -315,10 +322,14 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         concurrency=_int(cfg, "concurrency", 1, default=1),
         export=export,
         tracking=tracking,
+        rate_limits=rate_limits,
         demos=demos_name,
         demos_options=demos_opts,
     )
 
+
+#: ``model.*`` knobs that limit the run's provider traffic (``ratelimit.SharedRateLimit``).
+RATE_KNOBS = ("max_requests_per_minute", "max_tokens_per_minute")
 
 #: Top-level settings read outside this module (TRAIN window rule, `record +append=true`,
 #: `record +repair=true`).

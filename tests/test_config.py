@@ -194,3 +194,11 @@ def test_help_starts_with_roboicls_usage_and_lists_every_command():
     for command in ("run (default)", "record", "report RUN_DIR", "view RUN_DIR", "plugins", "concurrency=N"):
         assert command in out.stdout
     assert "== Configuration groups ==" in out.stdout and "is powered by Hydra" not in out.stdout
+
+
+def test_provider_rate_limits_are_the_runs_not_a_backend_option():
+    s = resolve(composed("model=litellm", "model.max_requests_per_minute=60"), plugins.registry())
+    assert s.rate_limits == {"max_requests_per_minute": 60, "max_tokens_per_minute": None}
+    assert not set(s.rate_limits) & set(s.model_options)
+    with pytest.raises(ConfigError, match="max_tokens_per_minute=0"):
+        resolve(composed("model=litellm", "model.max_tokens_per_minute=0"), plugins.registry())

@@ -10,6 +10,8 @@ max_output_tokens: null    # null: the provider's default
 temperature: null          # null: the provider's default (reasoning models accept no other)
 timeout_s: 600             # per attempt
 max_attempts: 3            # requests per decision; 429/5xx/timeouts/dropped connections are retried
+max_requests_per_minute: null   # the run's provider budget, shared by all its workers (concurrency)
+max_tokens_per_minute: null     # input tokens per minute, likewise
 api_key_env: null          # read the key from this variable instead of the provider's usual one
 api_key: null              # a literal key, for local servers only (never commit a real one)
 drop_params: false         # true: drop parameters a provider does not support instead of failing

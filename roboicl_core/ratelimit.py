@@ -1,0 +1,80 @@
+"""Provider rate limits shared by every process of one run (``model.max_requests_per_minute``, ...).
+
+With ``concurrency`` above 1 several worker processes call the same provider; each would respect
+a per-process limit and together exceed the account's. ``SharedRateLimit`` keeps the requests sent
+in the last minute (their times and input tokens) in one small file in the run directory, guarded
+by an exclusive ``fcntl`` lock, so all workers of the run draw on one budget. ``acquire`` blocks
+until a request of ``tokens`` input tokens fits both limits, then records it. A provider's 429s
+are still retried by the backend; this keeps them rare.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+
+class SharedRateLimit:
+    """At most ``requests`` calls and ``tokens`` input tokens per ``window_s`` seconds, across processes."""
+
+    def __init__(self, path: str | os.PathLike, requests: int | None = None, tokens: int | None = None,
+                 window_s: float = 60.0, clock: Callable[[], float] = time.time,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        for name, value in (("max_requests_per_minute", requests), ("max_tokens_per_minute", tokens)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"model.{name}={value!r} is not valid; use null (no limit) or an integer >= 1.")
+        self.path = Path(path)
+        self.requests, self.tokens, self.window_s = requests, tokens, float(window_s)
+        self.clock, self.sleep = clock, sleep
+        self.waited_s = 0.0
+
+    @contextlib.contextmanager
+    def _locked(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_name(self.path.name + ".lock"), "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+    def _read(self, now: float) -> list[list[float]]:
+        try:
+            sent = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            sent = []
+        return [s for s in sent if isinstance(s, list) and len(s) == 2 and now - s[0] < self.window_s]
+
+    def acquire(self, tokens: int = 0) -> float:
+        """Wait until a request of ``tokens`` input tokens fits, record it; returns the seconds waited."""
+        if self.requests is None and self.tokens is None:
+            return 0.0
+        tokens = int(tokens)
+        if self.tokens is not None and tokens > self.tokens:
+            tokens = self.tokens  # one request above the whole budget still goes, alone in its window
+        waited = 0.0
+        while True:
+            with self._locked():
+                now = self.clock()
+                sent = self._read(now)
+                fits = ((self.requests is None or len(sent) + 1 <= self.requests)
+                        and (self.tokens is None or sum(s[1] for s in sent) + tokens <= self.tokens))
+                if fits:
+                    sent.append([now, tokens])
+                    tmp = self.path.with_name(f"{self.path.name}.tmp-{os.getpid()}")
+                    tmp.write_text(json.dumps(sent))
+                    os.replace(tmp, self.path)
+                    self.waited_s += waited
+                    return waited
+                # The earliest moment something leaves the window.
+                pause = max(0.01, sent[0][0] + self.window_s - now) if sent else 0.01
+            self.sleep(pause)
+            waited += pause
+
+
+__all__ = ["SharedRateLimit"]
