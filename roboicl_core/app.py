@@ -153,8 +153,9 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
             print(console_summary(stop.rows))
         raise BudgetStop(stop.line()) from None
     summary = write_reports(settings.run_dir)
-    plugins.hook().roboicl_run_end(context={"run_dir": str(settings.run_dir), "settings": settings, "rows": rows,
-                                            "summary": summary})
+    from .contracts import RunContext
+
+    plugins.hook().roboicl_run_end(context=RunContext(str(settings.run_dir), settings, rows, summary))
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")
     return summary["overall"]

@@ -7,7 +7,7 @@ with these attributes; ``isinstance(obj, Embodiment)`` checks the shape at regis
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -134,6 +134,59 @@ class MemorySelector(Protocol):
 
     def max_shown(self, slots: int) -> int | None:
         """Upper bound on interactions shown in full (``None``: unbounded)."""
+
+
+class _ReadAsMapping:
+    """``context["key"]`` still works for one release (contexts were dicts), with a DeprecationWarning."""
+
+    def __getitem__(self, key: str) -> Any:
+        import warnings
+
+        if key not in {f.name for f in fields(self)}:  # type: ignore[arg-type]
+            raise KeyError(key)
+        warnings.warn(f"{type(self).__name__}[{key!r}] is deprecated; read the attribute context.{key}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(self, key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return getattr(self, key, default)
+
+    def keys(self) -> list[str]:  # so dict(context) and {**context} keep working, with the warning
+        return [f.name for f in fields(self)]  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ActContext(_ReadAsMapping):
+    """What ``roboicl_before_act`` may judge a chunk by, besides the chunk itself."""
+
+    step: int
+    spec: EmbodimentSpec
+    state: RobotState
+    observation: Observation
+    dispatched_steps: int
+
+
+@dataclass(frozen=True)
+class EpisodeContext(_ReadAsMapping):
+    """The episode ``roboicl_episode_start`` / ``roboicl_episode_end`` observe."""
+
+    task: TaskSpec
+    layout: int
+    seed: int
+    run_dir: str
+    key: str
+    settings: Any = None
+    """The run's ``settings.RunSettings``."""
+
+
+@dataclass(frozen=True)
+class RunContext(_ReadAsMapping):
+    """The finished suite ``roboicl_run_end`` observes."""
+
+    run_dir: str
+    settings: Any
+    rows: Sequence[Mapping[str, Any]]
+    summary: Mapping[str, Any]
 
 
 @runtime_checkable

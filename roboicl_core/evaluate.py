@@ -30,6 +30,7 @@ from .artifacts import (
     run_directory_lock,
 )
 from .budget import RunBudgetReached, run_cost
+from .contracts import EpisodeContext
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, EpisodeSettings, run_episode
 from .horizon import resolve_horizon
@@ -241,11 +242,9 @@ class EpisodeRunner:
                                               settings.rate_limits.get("max_tokens_per_minute"))
         self.trains: dict[str, Any] = {}
 
-    def _before_act(self, chunk: Any, context: dict) -> str | None:
-        for reason in plugins.hook().roboicl_before_act(chunk=chunk, context=context):
-            if reason:
-                return str(reason)
-        return None
+    def _before_act(self, chunk: Any, context: Any) -> str | None:
+        reason = plugins.hook().roboicl_before_act(chunk=chunk, context=context)  # the first plugin's veto
+        return None if reason is None else str(reason)
 
     def _train(self, task: TaskSpec, horizon: int) -> Any:
         if task.name not in self.trains:
@@ -283,10 +282,10 @@ class EpisodeRunner:
             recorder.close()
         return result_row(result, settings, key, self.fingerprint, self.privileged)
 
-    def context(self, task: TaskSpec, layout: int) -> dict[str, Any]:
-        return {"task": task, "layout": layout, "seed": self.settings.seed, "run_dir": str(self.settings.run_dir),
-                "key": episode_key(task.name, layout, self.settings.shots, self.settings.seed),
-                "settings": self.settings}
+    def context(self, task: TaskSpec, layout: int) -> EpisodeContext:
+        return EpisodeContext(task=task, layout=layout, seed=self.settings.seed, run_dir=str(self.settings.run_dir),
+                              key=episode_key(task.name, layout, self.settings.shots, self.settings.seed),
+                              settings=self.settings)
 
     def close(self) -> None:
         if self.embodiment is not None:

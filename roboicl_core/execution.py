@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .contracts import ActContext
 from .geometry import accumulate_pose, wrap_angle
 from .grammar import (  # one implementation for TRAIN and LIVE
     MAX_NOTE_CHARS,
@@ -348,7 +349,7 @@ class Executor:
         tracking_position_m: float = 0.05,
         tracking_orientation_rad: float = 0.5,
         tracking_joint_rad: float = 0.5,
-        before_act: Callable[[ActionChunk, dict], str | None] | None = None,
+        before_act: Callable[[ActionChunk, ActContext], str | None] | None = None,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be at least 1, got {horizon}")
@@ -403,13 +404,8 @@ class Executor:
         idle = replace(observation, images={})
 
         if self.before_act is not None:
-            context = {
-                "step": start,
-                "spec": spec,
-                "state": observation.state,
-                "observation": observation,
-                "dispatched_steps": dispatched,
-            }
+            context = ActContext(step=start, spec=spec, state=observation.state, observation=observation,
+                                 dispatched_steps=dispatched)
             reason = self.before_act(chunk, context)
             if reason is not None:
                 text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"

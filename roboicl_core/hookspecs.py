@@ -8,9 +8,13 @@ call it once per thing you contribute. Built-in plugins use exactly the same hoo
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pluggy
+
+if TYPE_CHECKING:  # the types hooks are called with; imported for annotations only (as tox does)
+    from .contracts import ActContext, EpisodeContext, RunContext
+    from .types import ActionChunk
 
 hookspec = pluggy.HookspecMarker("roboicl")
 hookimpl = pluggy.HookimplMarker("roboicl")
@@ -51,21 +55,21 @@ def roboicl_config_searchpath() -> list[str] | str | None:
     """Hydra config search paths this plugin contributes (``pkg://mypackage.conf`` or ``file://...``)."""
 
 
-@hookspec
-def roboicl_before_act(chunk: Any, context: Any) -> str | None:
-    """Veto seam before a chunk executes: return a reason to reject it (the model sees it), else None."""
+@hookspec(firstresult=True)
+def roboicl_before_act(chunk: ActionChunk, context: ActContext) -> str | None:
+    """Veto seam before a chunk executes: the first plugin to return a reason rejects it; None passes."""
 
 
 @hookspec
-def roboicl_episode_start(context: Any) -> None:
+def roboicl_episode_start(context: EpisodeContext) -> None:
     """Observer: an episode is about to run (context: task, layout, seed, run directory)."""
 
 
 @hookspec
-def roboicl_episode_end(context: Any, result: Any) -> None:
+def roboicl_episode_end(context: EpisodeContext, result: dict[str, Any]) -> None:
     """Observer: an episode finished with ``result`` (its per-episode result record)."""
 
 
 @hookspec
-def roboicl_run_end(context: Any) -> None:
+def roboicl_run_end(context: RunContext) -> None:
     """Observer: a suite finished and its reports are written (context: run_dir, settings, rows, summary)."""

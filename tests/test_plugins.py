@@ -87,3 +87,45 @@ def test_plugins_command_lists_plugins():
     assert out.returncode == 0, out.stderr
     assert "core" in out.stdout and "franka" in out.stdout and "memory: anchored" in out.stdout
     assert "0.1.0" in out.stdout
+
+
+def test_hook_contexts_are_frozen_and_dict_reads_warn_for_one_release():
+    import dataclasses
+
+    from roboicl_core.contracts import EpisodeContext
+
+    ctx = EpisodeContext(task="lift", layout=2, seed=0, run_dir="/r", key="lift-layout2-k0-seed0")
+    with pytest.warns(DeprecationWarning, match=r"context.layout"):
+        assert ctx["layout"] == 2
+    assert ctx.get("run_dir") == "/r" and ctx.get("nope", 7) == 7
+    with pytest.raises(KeyError):
+        ctx["nope"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ctx.layout = 3
+
+
+def test_the_first_plugin_that_vetoes_decides(third_party):
+    from roboicl_core import hookimpl, plugins
+
+    calls = []
+
+    class Passes:
+        @hookimpl
+        def roboicl_before_act(self, chunk, context):
+            calls.append("passes")
+            return None
+
+    class Vetoes:
+        @hookimpl
+        def roboicl_before_act(self, chunk, context):
+            calls.append("vetoes")
+            return "too close to the table"
+
+    manager = plugins.manager()
+    for plugin in (Vetoes(), Passes()):
+        manager.pm.register(plugin)
+    try:
+        assert plugins.hook().roboicl_before_act(chunk=None, context=None) == "too close to the table"
+    finally:
+        plugins.reload()
+    assert calls[-1] == "vetoes"  # pluggy calls later registrations first; the veto stops the chain

@@ -276,9 +276,13 @@ def test_safety_box_checks_only_dispatched_rows_and_refuses_a_bad_box(monkeypatc
     chunk = ActionChunk(rows, "up")
     configure(SafetyBox((-1.0, -1.0, 0.0), (1.0, 1.0, 0.52)))
     try:
-        context = {"spec": spec, "state": obs.state, "dispatched_steps": H}
+        from dataclasses import replace
+
+        from roboicl_core.contracts import ActContext
+
+        context = ActContext(step=obs.step, spec=spec, state=obs.state, observation=obs, dispatched_steps=H)
         assert "row 3" in plugin.roboicl_before_act(chunk=chunk, context=context)
-        assert plugin.roboicl_before_act(chunk=chunk, context={**context, "dispatched_steps": 3}) is None
+        assert plugin.roboicl_before_act(chunk=chunk, context=replace(context, dispatched_steps=3)) is None
     finally:
         configure(None)
     for bad in ("1,2,3", "a,b,c,d,e,f", "0,0,0,0,0,0"):

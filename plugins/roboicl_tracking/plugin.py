@@ -31,7 +31,7 @@ RUN_ID_FILE = "mlflow_run_id"
 
 
 def _options(context: Any) -> dict[str, Any] | None:
-    settings = (context or {}).get("settings")
+    settings = getattr(context, "settings", None)
     tracking = getattr(settings, "tracking", None) or {}
     return tracking if tracking.get("mlflow") else None
 
@@ -73,7 +73,7 @@ def roboicl_episode_end(context: Any, result: Any) -> None:
     if options is None:
         return
     client = _client(options)
-    parent = _parent(client, options, Path(context["run_dir"]))
+    parent = _parent(client, options, Path(context.run_dir))
     experiment_id = client.get_run(parent).info.experiment_id
     child = client.create_run(experiment_id, run_name=str(result.get("key")),
                               tags={"mlflow.parentRunId": parent, "roboicl.episode": str(result.get("key"))})
@@ -93,10 +93,10 @@ def roboicl_run_end(context: Any) -> None:
         return
     from mlflow.entities import Metric, Param
 
-    run_dir = Path(context["run_dir"])
+    run_dir = Path(context.run_dir)
     client = _client(options)
     parent = _parent(client, options, run_dir)
-    summary = context.get("summary") or {}
+    summary = context.summary or {}
     now = int(__import__("time").time() * 1000)
     metrics = {"overall": summary.get("overall"), "episodes": summary.get("episodes")}
     for task, values in (summary.get("tasks") or {}).items():
@@ -104,7 +104,7 @@ def roboicl_run_end(context: Any) -> None:
         metrics[f"{task}.success_rate"] = values.get("success_rate")
     for key, value in (summary.get("resources") or {}).items():
         metrics[key] = value
-    settings = context.get("settings")
+    settings = context.settings
     params = {"embodiment": getattr(settings, "embodiment", None), "model": getattr(settings, "model", None),
               "memory": getattr(settings, "memory", None), "shots": getattr(settings, "shots", None),
               "blocks_per_demo": getattr(settings, "blocks_per_demo", None),

@@ -90,11 +90,11 @@ def active_box() -> SafetyBox | None:
 
 def first_exit(box: SafetyBox, chunk: Any, context: dict) -> tuple[int, str, np.ndarray] | None:
     """(row, arm, target position) of the first dispatched target outside ``box``, or ``None``."""
-    spec = context["spec"]
+    spec = context.spec
     rows = np.asarray(chunk.rows, dtype=float)
     dispatched = int(context.get("dispatched_steps", len(rows)))
     for a, arm in enumerate(spec.arms):
-        pose = np.asarray(context["state"].arms[arm.name].ee_pose, dtype=float)
+        pose = np.asarray(context.state.arms[arm.name].ee_pose, dtype=float)
         block = rows[:dispatched, spec.arm_slice(a)]
         for k, row in enumerate(block):
             pose = accumulate_pose(pose, row[:6])
@@ -106,7 +106,7 @@ def first_exit(box: SafetyBox, chunk: Any, context: dict) -> tuple[int, str, np.
 @hookimpl
 def roboicl_before_act(chunk, context):
     box = active_box()
-    if box is None or not box.applies_to(context["spec"].name):
+    if box is None or not box.applies_to(context.spec.name):
         return None
     exit_ = first_exit(box, chunk, context)
     if exit_ is None:
