@@ -128,14 +128,17 @@ def _budget(node: Any) -> Budget:
     return Budget(**values)
 
 
-def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
-    """Check names and knobs of a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
-    emb_name, emb_opts = _options(cfg.get("embodiment"))
-    if not emb_name:
-        raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
-    registry.get("embodiment", emb_name)
-    default_task = emb_opts.pop("default_task", None)
+KNOWN_KEYS = frozenset({
+    "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
+    "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
+    "step_limit", "demo_store", "run_dir", "video", "plan_rows",
+    "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking",
+})
+"""Top-level settings this module reads (``EXTRA_KEYS`` are read elsewhere)."""
 
+
+def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_task: str | None) -> tuple[TaskSpec, ...]:
+    """``task`` (one, from its group) or ``tasks`` (``all`` or a list), checked against the embodiment."""
     task_node = cfg.get("task")
     tasks_knob = cfg.get("tasks")
     if tasks_knob is not None:
@@ -156,12 +159,14 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     else:
         task_names = list(task_node)
     if task_names == ["all"]:
-        tasks = tuple(sorted(registry.tasks_for(emb_name), key=lambda t: t.name))
-    else:
-        if not task_names or not all(task_names):
-            raise ConfigError(f"no task selected for {emb_name!r}; pass task=<name>.")
-        tasks = tuple(registry.task(emb_name, n) for n in task_names)
+        return tuple(sorted(registry.tasks_for(emb_name), key=lambda t: t.name))
+    if not task_names or not all(task_names):
+        raise ConfigError(f"no task selected for {emb_name!r}; pass task=<name>.")
+    return tuple(registry.task(emb_name, n) for n in task_names)
 
+
+def _plugin_choices(cfg: Mapping[str, Any], registry: Registry) -> dict[str, Any]:
+    """The model, memory, gate and demonstration-source plugins and their options, each checked to exist."""
     model_name, model_opts = _options(cfg.get("model"))
     registry.get("model", model_name or "?")
     # Provider limits are the run's (shared by its worker processes), not a backend option.
@@ -179,16 +184,13 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         registry.get("demo_source", demos_name)
         if demos_opts.get("path") in (None, "", "???"):
             raise ConfigError(f"demos={demos_name} needs demos.path=<the dataset>; or use demos=store.")
+    return {"model": model_name, "model_options": model_opts, "rate_limits": rate_limits, "memory": memory_name,
+            "memory_options": memory_opts, "gate": gate_name or "none", "gate_options": gate_opts,
+            "demos": demos_name, "demos_options": demos_opts}
 
-    shots = _int(cfg, "shots", 0)
-    j = cfg.get("blocks_per_demo", "auto")
-    b = cfg.get("memory_slots", "auto")
-    blocks = auto_blocks(shots) if j in ("auto", None) else j
-    slots = auto_slots(shots) if b in ("auto", None) else b
-    for key, value in (("blocks_per_demo", blocks), ("memory_slots", slots)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ConfigError(f"{key}={value!r} is not valid; use auto or an integer >= 1.")
 
+def _rows_per_call(cfg: Mapping[str, Any]) -> tuple[int | str, int | None, int | None]:
+    """``horizon`` (auto or 1..MAX_HORIZON), ``plan_rows`` and ``max_reused_segments`` (null or >= 1)."""
     horizon = cfg.get("horizon", "auto")
     if horizon not in ("auto", None):
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
@@ -198,7 +200,6 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
                 f"horizon={horizon} is above the act tool's limit of {MAX_HORIZON} rows per call; "
                 f"use horizon<={MAX_HORIZON} or horizon=auto."
             )
-
     plan_rows = cfg.get("plan_rows")
     if plan_rows is not None:
         if isinstance(plan_rows, bool) or not isinstance(plan_rows, int) or plan_rows < 1:
@@ -208,23 +209,29 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
                 f"plan_rows={plan_rows} is above the act tool's limit of {MAX_HORIZON} rows per call; "
                 f"use plan_rows<={MAX_HORIZON}."
             )
-
     max_reused = cfg.get("max_reused_segments")
     if max_reused is not None and (isinstance(max_reused, bool) or not isinstance(max_reused, int)
                                    or max_reused < 1):
         raise ConfigError(
             f"max_reused_segments={max_reused!r} is not valid; use null or an integer >= 1."
         )
+    return (horizon if horizon is not None else "auto"), plan_rows, max_reused
 
+
+def _layouts(cfg: Mapping[str, Any]) -> tuple[int, ...]:
     layouts_cfg = cfg.get("layouts", 1)
     if isinstance(layouts_cfg, int) and not isinstance(layouts_cfg, bool):
         if layouts_cfg < 1:
             raise ConfigError(f"layouts={layouts_cfg} is not valid; use a count >= 1 or a list like [0,3].")
-        layouts = tuple(range(layouts_cfg))
-    else:
-        layouts = tuple(layouts_cfg)
-        if not layouts or any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in layouts):
-            raise ConfigError(f"layouts={list(layouts)} is not valid; list layout indices >= 0, like [0,3].")
+        return tuple(range(layouts_cfg))
+    layouts = tuple(layouts_cfg)
+    if not layouts or any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in layouts):
+        raise ConfigError(f"layouts={list(layouts)} is not valid; list layout indices >= 0, like [0,3].")
+    return layouts
+
+
+def _run_knobs(cfg: Mapping[str, Any]) -> tuple[int, bool, int | None]:
+    """``seed`` (>= 0), ``video`` (a boolean), ``window_method`` (a known rule) and ``step_limit``."""
     seed = cfg.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"seed={seed!r} is not valid; set seed to an integer >= 0.")
@@ -236,21 +243,14 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         close = difflib.get_close_matches(str(method), WINDOW_METHODS, n=1)
         raise ConfigError(f"window_method={method!r} is not valid; use one of {', '.join(WINDOW_METHODS)}"
                           + (f" (did you mean window_method={close[0]}?)" if close else "") + ".")
-
     step_limit = cfg.get("step_limit")
     if step_limit is not None and (not isinstance(step_limit, int) or step_limit < 1):
         raise ConfigError(f"step_limit={step_limit!r} is not valid; use null or an integer >= 1.")
+    return seed, video, step_limit
 
-    if plan_rows is not None:
-        # H may be auto, so the plan is checked against every selected task's executed segment.
-        for task in tasks:
-            h = resolve_horizon(horizon if horizon is not None else "auto", step_limit or task.step_limit)
-            if plan_rows < h:
-                raise ConfigError(
-                    f"plan_rows={plan_rows} is shorter than the executed segment horizon={h} of task "
-                    f"{task.name!r}; set plan_rows>={h} (or plan_rows=null for no reuse)."
-                )
 
+def _command(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any], dict[str, Any]]:
+    """The command, with the ``export.*`` and ``tracking.*`` knobs it reads."""
     command = cfg.get("command", "run")
     if command not in ("run", "record", "export"):
         raise ConfigError(f"command={command!r} is not valid; use run, record or export.")
@@ -269,62 +269,66 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         count = export.get("episodes")
         if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
             raise ConfigError(f"export.episodes={count!r} is not valid; use null (all) or an integer >= 1.")
+    return command, export, tracking
 
-    known = {
-        "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
-        "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
-        "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-        "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking",
-    }
-    unknown = sorted(set(cfg) - known - EXTRA_KEYS)
+
+def _refuse_unknown_keys(cfg: Mapping[str, Any]) -> None:
+    unknown = sorted(set(cfg) - KNOWN_KEYS - EXTRA_KEYS)
     if unknown:
         name = unknown[0]
-        close = difflib.get_close_matches(name, sorted(known | EXTRA_KEYS), n=1, cutoff=0.6)
+        close = difflib.get_close_matches(name, sorted(KNOWN_KEYS | EXTRA_KEYS), n=1, cutoff=0.6)
         hint = f"did you mean {close[0]}={cfg[name]!r}? " if close else ""
         raise ConfigError(
             f"unknown setting {name!r}; {hint}A key added with +{name}=... is read by nothing, so it "
             "would change nothing; `python -m roboicl_core --cfg job` lists the settings."
         )
+
+
+def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
+    """Check names and knobs of a plain-dict config (``OmegaConf.to_container(cfg, resolve=True)``)."""
+    emb_name, emb_opts = _options(cfg.get("embodiment"))
+    if not emb_name:
+        raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
+    registry.get("embodiment", emb_name)
+    tasks = _tasks(cfg, registry, emb_name, emb_opts.pop("default_task", None))
+    chosen = _plugin_choices(cfg, registry)
+
+    shots = _int(cfg, "shots", 0)
+    j = cfg.get("blocks_per_demo", "auto")
+    b = cfg.get("memory_slots", "auto")
+    blocks = auto_blocks(shots) if j in ("auto", None) else j
+    slots = auto_slots(shots) if b in ("auto", None) else b
+    for key, value in (("blocks_per_demo", blocks), ("memory_slots", slots)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"{key}={value!r} is not valid; use auto or an integer >= 1.")
+    horizon, plan_rows, max_reused = _rows_per_call(cfg)
+    layouts = _layouts(cfg)
+    seed, video, step_limit = _run_knobs(cfg)
+    if plan_rows is not None:
+        # H may be auto, so the plan is checked against every selected task's executed segment.
+        for task in tasks:
+            h = resolve_horizon(horizon, step_limit or task.step_limit)
+            if plan_rows < h:
+                raise ConfigError(
+                    f"plan_rows={plan_rows} is shorter than the executed segment horizon={h} of task "
+                    f"{task.name!r}; set plan_rows>={h} (or plan_rows=null for no reuse)."
+                )
+    command, export, tracking = _command(cfg)
+    _refuse_unknown_keys(cfg)
     if len(set(layouts)) != len(layouts):
         raise ConfigError(f"layouts={list(layouts)} names a layout twice; each layout runs once, list it once.")
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise ConfigError(f"tasks={names} names a task twice; each task runs once, list it once.")
     return RunSettings(
-        command=command,
-        embodiment=emb_name,
-        embodiment_options=emb_opts,
-        tasks=tasks,
-        model=model_name,
-        model_options=model_opts,
-        memory=memory_name,
-        memory_options=memory_opts,
-        gate=gate_name or "none",
-        gate_options=gate_opts,
-        shots=shots,
-        blocks_per_demo=blocks,
-        memory_slots=slots,
-        horizon=horizon if horizon is not None else "auto",
-        layouts=layouts,
-        seed=seed,
-        image_cap=_int(cfg, "image_cap", 1),
-        max_corrections=_int(cfg, "max_corrections", 0),
+        command=command, embodiment=emb_name, embodiment_options=emb_opts, tasks=tasks, **chosen,
+        shots=shots, blocks_per_demo=blocks, memory_slots=slots, horizon=horizon, layouts=layouts, seed=seed,
+        image_cap=_int(cfg, "image_cap", 1), max_corrections=_int(cfg, "max_corrections", 0),
         episodes=_int(cfg, "episodes", 0 if cfg.get("repair") else 1),  # repair alone may record none
-        step_limit=step_limit,
-        demo_store=str(cfg.get("demo_store")),
-        run_dir=str(cfg.get("run_dir", ".")),
-        video=video,
-        extra={k: v for k, v in cfg.items() if k not in known},
-        plan_rows=plan_rows,
-        max_reused_segments=max_reused,
-        budget=_budget(cfg.get("budget")),
-        blocks_auto=j in ("auto", None),
-        concurrency=_int(cfg, "concurrency", 1, default=1),
-        export=export,
-        tracking=tracking,
-        rate_limits=rate_limits,
-        demos=demos_name,
-        demos_options=demos_opts,
+        step_limit=step_limit, demo_store=str(cfg.get("demo_store")), run_dir=str(cfg.get("run_dir", ".")),
+        video=video, extra={k: v for k, v in cfg.items() if k not in KNOWN_KEYS}, plan_rows=plan_rows,
+        max_reused_segments=max_reused, budget=_budget(cfg.get("budget")), blocks_auto=j in ("auto", None),
+        concurrency=_int(cfg, "concurrency", 1, default=1), export=export, tracking=tracking,
     )
 
 
