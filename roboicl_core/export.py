@@ -207,17 +207,9 @@ def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
         writer.close()
 
 
-def export_lerobot(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, out: str | Path, *,
-                   instruction: str = "", overwrite: bool = False) -> Path:
-    """Write ``trajectories`` as a LeRobot v3.0 dataset folder at ``out``; returns it."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    if not trajectories:
-        raise ExportError("no demonstrations to export; record some first (python -m roboicl_core record ...).")
-    out = _prepare(out, overwrite)
-    fps = float(spec.control_hz)
-    task_text = instruction or trajectories[0].task
+def _lerobot_rows(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, fps: float, task_text: str
+                  ) -> tuple[dict[str, list[Any]], list[dict[str, Any]], dict[str, list[np.ndarray]]]:
+    """The data table's columns, one episodes-table row per demonstration, and each camera's frames."""
     columns: dict[str, list[Any]] = {k: [] for k in (
         "observation.state", "action", "action.ee_target", "timestamp", "frame_index", "episode_index",
         "index", "task_index")}
@@ -255,23 +247,11 @@ def export_lerobot(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, out
                         f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": start + n / fps})
         episodes.append(row)
         index += n
+    return columns, episodes, videos
 
-    (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
-    (out / "data" / "chunk-000").mkdir(parents=True)
-    float_list = pa.list_(pa.float64())
-    table = pa.table({
-        "observation.state": pa.array(columns["observation.state"], float_list),
-        "action": pa.array(columns["action"], float_list),
-        "action.ee_target": pa.array(columns["action.ee_target"], float_list),
-        "timestamp": pa.array(columns["timestamp"], pa.float32()),
-        **{k: pa.array(columns[k], pa.int64()) for k in ("frame_index", "episode_index", "index", "task_index")},
-    })
-    pq.write_table(table, out / "data" / "chunk-000" / "file-000.parquet")
-    pq.write_table(pa.Table.from_pylist(episodes), out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
-    pq.write_table(pa.table({"task_index": [0], "task": [task_text]}), out / "meta" / "tasks.parquet")
-    for cam, frames in videos.items():
-        _write_video(out / "videos" / f"observation.images.{cam}" / "chunk-000" / "file-000.mp4", frames, fps)
 
+def _lerobot_info(spec: EmbodimentSpec, trajectories: Sequence[Trajectory], frames: int, fps: float) -> dict[str, Any]:
+    """``meta/info.json``: the v3.0 layout, the features and the column map our importer reads."""
     vector = lambda names: {"dtype": "float64", "shape": [len(names)], "names": names}  # noqa: E731
     row_names = [f"{a.name}.{k}" if len(spec.arms) > 1 else k for a in spec.arms
                  for k in ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")]
@@ -292,11 +272,11 @@ def export_lerobot(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, out
                      "video.channels": 3, "video.codec": "h264", "video.pix_fmt": "yuv444p",
                      "video.is_depth_map": False, "has_audio": False},
         }
-    info = {
+    return {
         "codebase_version": "v3.0",
         "robot_type": spec.name,
         "total_episodes": len(trajectories),
-        "total_frames": index,
+        "total_frames": frames,
         "total_tasks": 1,
         "chunks_size": 1000,
         "data_files_size_in_mb": 100,
@@ -309,6 +289,36 @@ def export_lerobot(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, out
         "roboicl": {"embodiment": spec.name, "task": trajectories[0].task, "action_space": "world_ee_delta",
                     "arms": lerobot_arms(spec)},
     }
+
+
+def export_lerobot(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, out: str | Path, *,
+                   instruction: str = "", overwrite: bool = False) -> Path:
+    """Write ``trajectories`` as a LeRobot v3.0 dataset folder at ``out``; returns it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if not trajectories:
+        raise ExportError("no demonstrations to export; record some first (python -m roboicl_core record ...).")
+    out = _prepare(out, overwrite)
+    fps = float(spec.control_hz)
+    task_text = instruction or trajectories[0].task
+    columns, episodes, videos = _lerobot_rows(trajectories, spec, fps, task_text)
+    (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    (out / "data" / "chunk-000").mkdir(parents=True)
+    float_list = pa.list_(pa.float64())
+    table = pa.table({
+        "observation.state": pa.array(columns["observation.state"], float_list),
+        "action": pa.array(columns["action"], float_list),
+        "action.ee_target": pa.array(columns["action.ee_target"], float_list),
+        "timestamp": pa.array(columns["timestamp"], pa.float32()),
+        **{k: pa.array(columns[k], pa.int64()) for k in ("frame_index", "episode_index", "index", "task_index")},
+    })
+    pq.write_table(table, out / "data" / "chunk-000" / "file-000.parquet")
+    pq.write_table(pa.Table.from_pylist(episodes), out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    pq.write_table(pa.table({"task_index": [0], "task": [task_text]}), out / "meta" / "tasks.parquet")
+    for cam, frames in videos.items():
+        _write_video(out / "videos" / f"observation.images.{cam}" / "chunk-000" / "file-000.mp4", frames, fps)
+    info = _lerobot_info(spec, trajectories, len(columns["index"]), fps)
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=2))
     return out
 
