@@ -668,33 +668,17 @@ class RequestBuilder:
         if memo is not None and memo[0] is ref:
             del self._obs_memo[oid]
 
-    def build(
-        self,
-        interactions: Sequence[Interaction],
-        current: Observation,
-        tail: Sequence[Exchange | str] = (),
-    ) -> Request:
-        """The request at ``current``: fixed prefix, LIVE memory, current observation, tail."""
-        check_committed(interactions)
-        if interactions and current.step < interactions[-1].end_step:
-            raise ValueError(
-                f"current observation at step {current.step} is older than the last committed "
-                f"interaction's end {interactions[-1].end_step}"
-            )
-        selection = self.selector.select(interactions, current.step, self.max_steps, self.slots)
-        shown = set(selection.shown)
-        stable = set(selection.stable)
-        if any(not 0 <= j < len(interactions) for j in shown) or not stable <= shown:
-            raise ValueError(
-                f"memory selector {self.selector.name!r} returned shown={selection.shown} "
-                f"stable={selection.stable} for {len(interactions)} interactions; stable must be a "
-                f"subset of shown and every index in range."
-            )
+    def _live_messages(self, interactions: Sequence[Interaction], current: Observation, shown: set[int],
+                       stable: set[int]) -> tuple[list[Message], int]:
+        """LIVE memory in order: shown interactions in full, merged gaps for the rest, the current view.
 
+        An observation equal to the one just shown (adjacent chunks) is not repeated. A stable chunk's
+        end observation carries a cache mark while every chunk shown before it is stable too.
+        """
         live: list[Message] = []
+        pending: list[dict[str, Any]] = []
         last_shown: int | None = None
         prefix_stable = True  # every shown chunk so far is stable, so a mark here stays valid
-        pending: list[dict[str, Any]] = []
         gaps = 0
 
         def flush() -> None:
@@ -706,10 +690,9 @@ class RequestBuilder:
 
         def show(obs: Observation) -> None:
             nonlocal last_shown
-            if last_shown == obs.step:
-                return
-            live.append(self._observation_message(obs))
-            last_shown = obs.step
+            if last_shown != obs.step:
+                live.append(self._observation_message(obs))
+                last_shown = obs.step
 
         prev_end = 0
         for j, it in enumerate(interactions):
@@ -738,7 +721,32 @@ class RequestBuilder:
             pending.append(unrecorded_entry(prev_end, current.step))
         flush()
         show(current)
+        return live, gaps
 
+    def build(
+        self,
+        interactions: Sequence[Interaction],
+        current: Observation,
+        tail: Sequence[Exchange | str] = (),
+    ) -> Request:
+        """The request at ``current``: fixed prefix, LIVE memory, current observation, tail."""
+        check_committed(interactions)
+        if interactions and current.step < interactions[-1].end_step:
+            raise ValueError(
+                f"current observation at step {current.step} is older than the last committed "
+                f"interaction's end {interactions[-1].end_step}"
+            )
+        selection = self.selector.select(interactions, current.step, self.max_steps, self.slots)
+        shown = set(selection.shown)
+        stable = set(selection.stable)
+        if any(not 0 <= j < len(interactions) for j in shown) or not stable <= shown:
+            raise ValueError(
+                f"memory selector {self.selector.name!r} returned shown={selection.shown} "
+                f"stable={selection.stable} for {len(interactions)} interactions; stable must be a "
+                f"subset of shown and every index in range."
+            )
+
+        live, gaps = self._live_messages(interactions, current, shown, stable)
         for item in tail:
             if isinstance(item, Exchange):
                 live.extend(exchange_messages(item))
