@@ -151,7 +151,15 @@ def instructions_text(
         '<OBSERVATION_END step="N"/> closes one observation\'s views and never means the episode ended. '
         "Use the latest LIVE observation for current geometry."
     )
-    rules.append(
+    rules.append(_continuity_rule(spec))
+    rules.append(_images_rule(spec))
+    rules.extend(_calibration_rule(spec, calibration, train))
+    return "\n\n".join(rules)
+
+
+def _continuity_rule(spec: EmbodimentSpec) -> str:
+    """The joint-continuity guard and what its refusals say."""
+    return (
         "Before each LIVE step the controller solves inverse kinematics and rejects a solution whose joint "
         f"change exceeds {_fmt(spec.max_joint_step_rad)} rad relative to the observed joints or to the "
         "previous accepted target. A rejected step moves no arm and no gripper, and the rest of the chunk "
@@ -161,37 +169,44 @@ def instructions_text(
         "nearest_reachable_position_m. After repeated refusals the controller holds the arm for one step "
         "and says why."
     )
+
+
+def _images_rule(spec: EmbodimentSpec) -> str:
+    """What one observation image is: one camera, or the cameras' tiles left to right."""
     width, height = mosaic_size(spec)
     offsets = camera_offsets(spec)
     if len(spec.cameras) == 1:
         cam = spec.cameras[0]
-        rules.append(f"Each observation is one {cam.width}×{cam.height} image from camera `{cam.name}`"
-                     + (f" ({cam.role})." if cam.role else "."))
-    else:
-        tiles = ", ".join(
-            f"`{c.name}`{' (' + c.role + ')' if c.role else ''} {c.width}×{c.height} at "
-            f"x {offsets[c.name]}–{offsets[c.name] + c.width}"
-            for c in spec.cameras
-        )
-        rules.append(
-            f"Each observation is one native {width}×{height} image joining {len(spec.cameras)} cameras "
-            f"left to right with no labels: {tiles}."
-        )
+        return (f"Each observation is one {cam.width}×{cam.height} image from camera `{cam.name}`"
+                + (f" ({cam.role})." if cam.role else "."))
+    tiles = ", ".join(
+        f"`{c.name}`{' (' + c.role + ')' if c.role else ''} {c.width}×{c.height} at "
+        f"x {offsets[c.name]}–{offsets[c.name] + c.width}"
+        for c in spec.cameras
+    )
+    return (
+        f"Each observation is one native {width}×{height} image joining {len(spec.cameras)} cameras "
+        f"left to right with no labels: {tiles}."
+    )
+
+
+def _calibration_rule(spec: EmbodimentSpec, calibration: CameraCalibration | None, train: bool) -> list[str]:
+    """How to project with the head-camera calibration (only when one is sent)."""
     head = spec.head_camera
-    if head and (calibration is not None or train):
-        off = offsets.get(head, 0)
-        cam = next((c for c in spec.cameras if c.name == head), None)
-        size = f" ({cam.width}×{cam.height})" if cam else ""
-        rules.append(
-            f"The head-camera calibration (`{head}`) is fixed per episode, with separate TRAIN and "
-            f"TEST_RUNTIME matrices. K applies to the `{head}` tile{size} before the mosaic offset. "
-            "camera_to_environment T maps camera axes (+X right, +Y up, −Z forward) into the world frame "
-            "(the frame of ee_pose). "
-            "Projection of a point p: u = inverse(T)·[p, 1]; v = [u.x, −u.y, −u.z]; h = K·v; "
-            f"uv_tile = h.xy / h.z for v.z > 0; uv_mosaic = uv_tile + [{off}, 0]. Pixels use continuous "
-            f"top-left coordinates with no pixel-centre correction. This covers `{head}` only."
-        )
-    return "\n\n".join(rules)
+    if not head or (calibration is None and not train):
+        return []
+    off = camera_offsets(spec).get(head, 0)
+    cam = next((c for c in spec.cameras if c.name == head), None)
+    size = f" ({cam.width}×{cam.height})" if cam else ""
+    return [
+        f"The head-camera calibration (`{head}`) is fixed per episode, with separate TRAIN and "
+        f"TEST_RUNTIME matrices. K applies to the `{head}` tile{size} before the mosaic offset. "
+        "camera_to_environment T maps camera axes (+X right, +Y up, −Z forward) into the world frame "
+        "(the frame of ee_pose). "
+        "Projection of a point p: u = inverse(T)·[p, 1]; v = [u.x, −u.y, −u.z]; h = K·v; "
+        f"uv_tile = h.xy / h.z for v.z > 0; uv_mosaic = uv_tile + [{off}, 0]. Pixels use continuous "
+        f"top-left coordinates with no pixel-centre correction. This covers `{head}` only."
+    ]
 
 
 def _workspace_rule(spec: EmbodimentSpec) -> list[str]:
