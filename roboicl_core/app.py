@@ -88,19 +88,17 @@ def run_command(cfg: DictConfig) -> float | None:
     except (ConfigError, LookupError, ValueError) as exc:
         raise UserError(str(exc)) from None
     run_dir = Path(settings.run_dir)
-    if settings.command == "run":
-        from .evaluate import check_run_directory
-
-        with _user_errors(run_dir):
-            check_run_directory(settings)  # before config.yaml of another run is overwritten
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(scrub(data))))
+    config_text = OmegaConf.to_yaml(OmegaConf.create(scrub(data)))
     with _user_errors(settings.run_dir):
+        if settings.command == "run":
+            # config.yaml is written under the run directory's lock, once the directory is known to
+            # belong to these settings, so a refused second run never overwrites it.
+            return _run(settings, model, gate, lambda: atomic_write_text(run_dir / "config.yaml", config_text))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / "config.yaml", config_text)
         if settings.command == "record":
             return _record(settings)
-        if settings.command == "export":
-            return _export(settings)
-        return _run(settings, model, gate)
+        return _export(settings)
 
 
 #: OS errors a user's environment causes (full disk, read-only or forbidden directory, quota).
@@ -133,7 +131,7 @@ def _user_errors(run_dir: Any):
         ) from None
 
 
-def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
+def _run(settings: RunSettings, model: Any, gate: Any, locked: Any = None) -> float | None:
     from .budget import RunBudgetReached
     from .contracts import ModelUnavailableError
     from .evaluate import run_suite
@@ -142,7 +140,8 @@ def _run(settings: RunSettings, model: Any, gate: Any) -> float | None:
     try:
         # Workers build their own model and gate from the settings (these ones checked the keys).
         parallel = settings.concurrency > 1
-        rows = run_suite(settings, model=None if parallel else model, gate=None if parallel else gate)
+        rows = run_suite(settings, model=None if parallel else model, gate=None if parallel else gate,
+                         locked=locked)
     except ModelUnavailableError as exc:
         from .artifacts import redact_text
 

@@ -197,16 +197,20 @@ def check_run_directory(settings: RunSettings) -> list[dict[str, Any]]:
 
 
 def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
-              gate: Any = None) -> list[dict[str, Any]]:
+              gate: Any = None, locked: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     """Run every (task, layout) episode not yet recorded in the run directory; returns all rows.
 
     The directory is locked for the run (a second process on it is refused with the holder's PID)
     and belongs to one settings fingerprint: a run with other settings is refused before it touches
-    the other run's files.
+    the other run's files. ``locked`` runs under the lock once the directory is known to be this
+    run's (the CLI writes ``config.yaml`` there).
     """
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with run_directory_lock(run_dir):
+        if locked is not None:
+            check_run_directory(settings)
+            locked()
         return _run_suite(settings, progress, model, gate)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import statistics
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -180,7 +181,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "RoboICL run")
         out.write(f"| {cat} | {_f(v)} |\n")
     res = s["resources"]
     est = " (estimated)" if res["tokens_estimated"] else ""
-    out.write("\n## Resources\n\n| model calls | tokens in | cached | out | cache hit | API s | wall s |"
+    out.write("\n## Resources\n\n| model calls | tokens in | cached | out | cache hit | API s | episode wall s (sum) |"
               " cost USD |\n|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     out.write(f"| {res['model_calls']} | {res['tokens_in']}{est} | {res['tokens_cached']}{est} | "
               f"{res['tokens_out']} | {_f(res['cache_hit_rate'], 3)}{est} | {_f(res['api_seconds'], 2)} | "
@@ -227,11 +228,17 @@ def write_plots(run_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [3, 2]})
     names = list(s["tasks"])
-    axes[0].bar(names, [s["tasks"][n]["mean_score"] for n in names], color="#4C72B0")
-    axes[0].set_ylim(0, 100)
-    axes[0].set_ylabel("mean score")
-    axes[0].set_title("Score by task")
-    axes[0].tick_params(axis="x", rotation=30)
+    by_task: dict[str, list[float]] = defaultdict(list)
+    for r in rows:
+        by_task[r["task"]].append(float(r["score"]))
+    spread = [statistics.pstdev(by_task[n]) if len(by_task[n]) > 1 else 0.0 for n in names]
+    labels = [f"{n} (n={s['tasks'][n]['episodes']})" for n in names]
+    axes[0].bar(labels, [s["tasks"][n]["mean_score"] for n in names], yerr=spread, capsize=4, color="#4C72B0",
+                ecolor="#333333")
+    axes[0].set_ylim(0, 105)
+    axes[0].set_ylabel("mean score (± std over episodes)")
+    axes[0].set_title(f"Score by task ({len(rows)} episodes)")
+    plt.setp(axes[0].get_xticklabels(), rotation=30, ha="right")
     cats = list(s["categories"])
     axes[1].bar(cats, [s["categories"][c] for c in cats], color="#55A868")
     axes[1].set_ylim(0, 100)
@@ -307,7 +314,7 @@ def console_summary(rows: Sequence[dict[str, Any]]) -> str:
     est = " (estimated)" if s["resources"]["tokens_estimated"] else ""
     cost = s["resources"]["cost_usd"]
     lines.append(f"model calls {s['resources']['model_calls']}, tokens in {s['resources']['tokens_in']}{est}, "
-                 f"wall {s['resources']['wall_seconds']:.1f} s" + (f", cost ${cost:.4f}" if cost else ""))
+                 f"episode wall {s['resources']['wall_seconds']:.1f} s (summed)" + (f", cost ${cost:.4f}" if cost else ""))
     if s["privileged"]:
         lines.append("note: model=scripted is privileged (reads simulator state); it tests the harness.")
     return "\n".join(lines)

@@ -202,3 +202,13 @@ def test_provider_rate_limits_are_the_runs_not_a_backend_option():
     assert not set(s.rate_limits) & set(s.model_options)
     with pytest.raises(ConfigError, match="max_tokens_per_minute=0"):
         resolve(composed("model=litellm", "model.max_tokens_per_minute=0"), plugins.registry())
+
+
+def test_a_run_refused_for_other_settings_leaves_the_directorys_config_as_it_was(tmp_path):
+    run = tmp_path / "run"
+    first = _cli("layouts=1", "step_limit=10", "video=false", f"hydra.run.dir={run}")
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = (run / "config.yaml").read_text()
+    other = _cli("layouts=1", "step_limit=10", "video=false", "max_corrections=1", f"hydra.run.dir={run}")
+    assert other.returncode == 2 and "other settings" in other.stderr
+    assert (run / "config.yaml").read_text() == before and "max_corrections: 2" in before
