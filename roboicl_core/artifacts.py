@@ -334,6 +334,18 @@ def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit
     }
 
 
+def _overlay(frame: np.ndarray, step: int, progress: dict[str, Any] | None) -> np.ndarray:
+    """The video frame with its step and privileged score in the top-left corner (the video only)."""
+    import cv2
+
+    score = f" | score {progress['score']:g}" if progress else ""
+    text = f"step {step}{score}"
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.6, 1)
+    cv2.rectangle(frame, (0, 0), (w + 12, h + base + 10), (0, 0, 0), thickness=-1)
+    cv2.putText(frame, text, (6, h + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.ascontiguousarray(frame)
+
+
 class EpisodeArtifacts:
     """Records one episode's requests, replies, receipts, progress and video (an EpisodeRecorder)."""
 
@@ -394,7 +406,8 @@ class EpisodeArtifacts:
             return
         from .images import mosaic
 
-        frame = np.ascontiguousarray(mosaic(observation.images, self.spec))
+        frame = _overlay(np.array(mosaic(observation.images, self.spec)), observation.step,
+                         self._progress[-1] if self._progress else None)
         if self._writer is None:
             import imageio.v2 as imageio
 

@@ -854,7 +854,8 @@ def episode_html(view: EpisodeView, run_title: str) -> str:
         poster = next((f' poster="../../blobs/{esc(c.request.live[0].sha256 or "")}.jpg"' for c in view.calls
                        if c.request is not None and c.request.live and c.request.live[0].kind == "obs"), "")
         top.append(f'<div><video src="video.mp4" controls muted preload="metadata" width="560"{poster}></video>'
-                   '<div class="muted" style="font-size:12px">camera mosaic at decision points</div></div>')
+                   '<div class="muted" style="font-size:12px">camera mosaic at decision points, with the step '
+                   'and the privileged score</div></div>')
     if view.calls:
         top.append(_calls_table(view))
     body.append(f'<div class="top">{"".join(top)}</div>' if top else "")

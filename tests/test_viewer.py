@@ -348,3 +348,20 @@ def test_a_request_diff_names_what_is_shared_new_and_dropped():
     assert d.shared_prefix == 1 and not d.instructions_changed
     assert d.added == ["user: gap 0-5", "user: obs 10"] and d.dropped == ["user: obs 0"]
     assert diff(new, new).added == [] and diff(new, new).shared_prefix == 4
+
+
+def test_the_episode_video_shows_the_step_and_score_on_each_frame(tmp_path):
+    import imageio.v3 as iio
+    import numpy as np
+
+    from roboicl_core.types import Observation, Progress
+
+    spec = h.franka_spec(width=320, height=240)
+    rec = EpisodeArtifacts(tmp_path, "ep", spec, video=True)
+    black = {c.name: np.zeros((c.height, c.width, 3), np.uint8) for c in spec.cameras}
+    rec.step(0, Progress(25.0, ("reach",), False))
+    rec.decision_frame(Observation(0, h.robot_state(spec, 0), black))
+    rec.close()
+    frame = iio.imread(tmp_path / "episodes" / "ep" / "video.mp4", index=0)
+    corner, rest = frame[:30, :150], frame[60:, 200:]
+    assert corner.max() > 200 and rest.max() < 40  # white text on the left corner, the views untouched
