@@ -214,12 +214,20 @@ def run_suite(settings: RunSettings, progress: bool = True, model: Any = None,
         return _run_suite(settings, progress, model, gate)
 
 
+def episode_context(settings: RunSettings, task: TaskSpec, layout: int) -> EpisodeContext:
+    """What the episode observers (``roboicl_episode_start`` / ``_end``) receive."""
+    return EpisodeContext(task=task, layout=layout, seed=settings.seed, run_dir=str(settings.run_dir),
+                          key=episode_key(task.name, layout, settings.shots, settings.seed), settings=settings)
+
+
 class EpisodeRunner:
     """Runs single episodes of a suite in this process, building what they share once.
 
     The embodiment, model, memory selector, gate, image cache and each task's TRAIN bundle are
-    made on first use and reused by later episodes. The sequential suite uses one runner; with
-    ``concurrency`` above 1 every worker process holds its own (``roboicl_core.parallel``).
+    made on first use and reused by later episodes (``prepare`` builds the model and the gate
+    ahead, so their errors come before any episode). The sequential suite uses one runner; with
+    ``concurrency`` above 1 every worker process holds its own (``roboicl_core.parallel``) and the
+    driver's runner only records TRAIN.
     """
 
     def __init__(self, settings: RunSettings, model: Any = None, gate: Any = None,
@@ -230,10 +238,7 @@ class EpisodeRunner:
         self.settings, self.progress = settings, progress
         factory = registry.get("embodiment", settings.embodiment)
         self.make_embodiment = lambda: factory(**settings.embodiment_options)
-        self.model = model if model is not None else make_model(settings)
-        self.selector = registry.get("memory", settings.memory)(**settings.memory_options)
-        self.gate = gate if gate is not None else make_gate(settings)
-        self.privileged = bool(getattr(self.model, "privileged", False))
+        self._model, self._gate, self._selector = model, gate, None
         self.fingerprint = fingerprint(settings)
         self.embodiment: Any = None
         self.cache = ImageCache()
@@ -245,6 +250,15 @@ class EpisodeRunner:
                                               settings.rate_limits.get("max_requests_per_minute"),
                                               settings.rate_limits.get("max_tokens_per_minute"))
         self.trains: dict[str, Any] = {}
+
+    def prepare(self) -> None:
+        """Build the model, the selector and the gate now (a missing key is refused before episodes)."""
+        if self._model is None:
+            self._model = make_model(self.settings)
+        if self._gate is None:
+            self._gate = make_gate(self.settings)
+        if self._selector is None:
+            self._selector = plugins.registry().get("memory", self.settings.memory)(**self.settings.memory_options)
 
     def _before_act(self, chunk: Any, context: Any) -> str | None:
         reason = plugins.hook().roboicl_before_act(chunk=chunk, context=context)  # the first plugin's veto
@@ -266,30 +280,26 @@ class EpisodeRunner:
         from .providers import prefix_is_stable
 
         settings = self.settings
+        self.prepare()
         train = self._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
         if self.embodiment is None:
             self.embodiment = self.make_embodiment()
         key = episode_key(task.name, layout, settings.shots, settings.seed)
         recorder = EpisodeArtifacts(settings.run_dir, key, self.embodiment.spec, video=settings.video)
-        plugins.hook().roboicl_episode_start(context=self.context(task, layout))
+        plugins.hook().roboicl_episode_start(context=episode_context(settings, task, layout))
         try:
             result = run_episode(
-                self.embodiment, task, layout, settings.seed, self.model, self.selector,
+                self.embodiment, task, layout, settings.seed, self._model, self._selector,
                 EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
                                 step_limit=settings.step_limit, image_cap=settings.image_cap,
                                 max_corrections=settings.max_corrections, plan_rows=settings.plan_rows,
                                 max_reused_segments=settings.max_reused_segments, budget=settings.budget),
                 train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
-                episode_id=key, prefix_check=prefix_is_stable, gate=self.gate, rate_limit=self.rate_limit,
+                episode_id=key, prefix_check=prefix_is_stable, gate=self._gate, rate_limit=self.rate_limit,
             )
         finally:
             recorder.close()
-        return result_row(result, settings, key, self.fingerprint, self.privileged)
-
-    def context(self, task: TaskSpec, layout: int) -> EpisodeContext:
-        return EpisodeContext(task=task, layout=layout, seed=self.settings.seed, run_dir=str(self.settings.run_dir),
-                              key=episode_key(task.name, layout, self.settings.shots, self.settings.seed),
-                              settings=self.settings)
+        return result_row(result, settings, key, self.fingerprint, bool(getattr(self._model, "privileged", False)))
 
     def close(self) -> None:
         if self.embodiment is not None:
@@ -331,10 +341,10 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
     bar = tqdm(total=len(settings.tasks) * len(settings.layouts), initial=len(done),
                desc="episodes", unit="ep", disable=not progress)
 
-    def finished(task: TaskSpec, layout: int, row: dict[str, Any], left: int, runner: EpisodeRunner) -> None:
+    def finished(task: TaskSpec, layout: int, row: dict[str, Any], left: int) -> None:
         append_jsonl(results_path, row)
         rows.append(row)
-        plugins.hook().roboicl_episode_end(context=runner.context(task, layout), result=row)
+        plugins.hook().roboicl_episode_end(context=episode_context(settings, task, layout), result=row)
         bar.update(1)
         bar.set_postfix(mean_score=f"{sum(r['score'] for r in rows) / len(rows):.1f}")
         if settings.budget.limits_cost and not warned and row["model_calls"] and row["cost_usd"] is None:
@@ -353,11 +363,11 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
             for task in dict.fromkeys(t for t, _ in todo):
                 runner._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
             runner.close()
-            run_in_workers(settings, todo, lambda task, layout, row, left: finished(task, layout, row, left, runner),
-                           EpisodeRunner, bar)
+            run_in_workers(settings, todo, finished, EpisodeRunner, bar)
         else:
+            runner.prepare()
             for n, (task, layout) in enumerate(todo, start=1):
-                finished(task, layout, runner.run(task, layout), len(todo) - n, runner)
+                finished(task, layout, runner.run(task, layout), len(todo) - n)
     finally:
         bar.close()
         runner.close()
