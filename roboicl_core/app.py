@@ -190,9 +190,10 @@ def _export(settings: RunSettings) -> None:
             spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
             trajectories = store.load(task.embodiment, task.name, spec, opts.get("episodes"))
             fmt = opts["format"]
-            out = opts.get("out") or f"exports/{task.embodiment}/{task.name}-{fmt}" + (".hdf5" if fmt == "robomimic" else "")
+            suffix = ".hdf5" if fmt == "robomimic" else ""
+            out = opts.get("out") or f"exports/{task.embodiment}/{task.name}-{fmt}{suffix}"
             if len(settings.tasks) > 1 and opts.get("out"):
-                out = str(Path(opts["out"]) / (task.name + (".hdf5" if fmt == "robomimic" else "")))
+                out = str(Path(opts["out"]) / f"{task.name}{suffix}")
             if fmt == "robomimic":
                 path = export_robomimic(trajectories, spec, out, env_type=int(opts.get("env_type", 1)),
                                         overwrite=bool(opts.get("overwrite")))

@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from .artifacts import atomic_write_text
+
 
 class SharedRateLimit:
     """At most ``requests`` calls and ``tokens`` input tokens per ``window_s`` seconds, across processes."""
@@ -66,9 +68,7 @@ class SharedRateLimit:
                         and (self.tokens is None or sum(s[1] for s in sent) + tokens <= self.tokens))
                 if fits:
                     sent.append([now, tokens])
-                    tmp = self.path.with_name(f"{self.path.name}.tmp-{os.getpid()}")
-                    tmp.write_text(json.dumps(sent))
-                    os.replace(tmp, self.path)
+                    atomic_write_text(self.path, json.dumps(sent), durable=False)
                     self.waited_s += waited
                     return waited
                 # The earliest moment something leaves the window.

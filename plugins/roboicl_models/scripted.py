@@ -38,6 +38,12 @@ NOISE_KINDS = ("row", "target", "call")
 MIN_SCALE = 0.1
 
 
+def _within_bound(steps: np.ndarray, bound: float) -> np.ndarray:
+    """Translation rows scaled down, each just inside the per-step ``bound`` (longer ones only)."""
+    norms = np.linalg.norm(steps, axis=1, keepdims=True)
+    return steps * np.minimum(1.0, bound * 0.999 / np.maximum(norms, 1e-12))
+
+
 class ScriptedModel:
     name = "scripted"
     privileged = True
@@ -91,9 +97,7 @@ class ScriptedModel:
             t = rows[:, sl][:, :3]
             t = t + self._noise(t.shape) + self.drift_m * self._drift_dir
             # An imperfect policy still answers inside the published bounds.
-            norms = np.linalg.norm(t, axis=1, keepdims=True)
-            scale = np.minimum(1.0, (spec.max_translation_m * 0.999) / np.maximum(norms, 1e-12))
-            rows[:, sl.start : sl.start + 3] = t * scale
+            rows[:, sl.start : sl.start + 3] = _within_bound(t, spec.max_translation_m)
         return rows
 
     def _noise(self, shape: tuple[int, int]) -> np.ndarray:
@@ -157,10 +161,7 @@ class ScriptedModel:
             # The executor accumulates from the observed pose, which may itself lie outside the box
             # (pushed by a contact or lag): the first row then steps back inside.
             previous = np.vstack([start[None], clipped[:-1]])
-            step = clipped - previous
-            norms = np.linalg.norm(step, axis=1, keepdims=True)
-            step *= np.minimum(1.0, spec.max_translation_m * 0.999 / np.maximum(norms, 1e-12))
-            rows[:, sl.start : sl.start + 3] = step
+            rows[:, sl.start : sl.start + 3] = _within_bound(clipped - previous, spec.max_translation_m)
         return rows
 
     def _attend(self, rows: np.ndarray) -> np.ndarray:

@@ -109,17 +109,14 @@ def roboicl_run_end(context: Any) -> None:
               "memory": getattr(settings, "memory", None), "shots": getattr(settings, "shots", None),
               "blocks_per_demo": getattr(settings, "blocks_per_demo", None),
               "memory_slots": getattr(settings, "memory_slots", None), "gate": getattr(settings, "gate", None)}
+    logged = client.get_run(parent).data.params  # MLflow refuses a param twice (a resumed run logs again)
     client.log_batch(
         parent,
         metrics=[Metric(k, v, now, 0) for k, raw in metrics.items() if (v := _number(raw)) is not None],
-        params=[Param(k, str(v)) for k, v in params.items() if v is not None and not _logged(client, parent, k)],
+        params=[Param(k, str(v)) for k, v in params.items() if v is not None and k not in logged],
     )
     for name in ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png"):
         if (run_dir / name).exists():
             client.log_artifact(parent, str(run_dir / name))
     client.set_terminated(parent, "FINISHED")
 
-
-def _logged(client: Any, run_id: str, key: str) -> bool:
-    """MLflow refuses to log a param twice (a resumed run logs its summary again)."""
-    return key in client.get_run(run_id).data.params
