@@ -8,6 +8,7 @@ defaults:
   - memory: anchored
   - gate: none
   - demos: store         # where TRAIN demonstrations come from: store | robomimic | lerobot
+  - executor: local      # where episodes run: local (this machine) | ray (a Ray cluster)
   - context: null       # a (J, B) allocation preset, e.g. context=j12_b12
   - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
   - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any
@@ -45,6 +46,7 @@ demo_store: ${oc.env:ROBOICL_DEMO_STORE,${oc.env:HOME}/.cache/roboicl/demos}
 run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
 concurrency: 1          # episodes of the suite in flight at once, each in its own worker process
+                        # (executor=ray: each in its own Ray actor)
 tracking:               # log episodes and the run summary to an experiment tracker (extra: roboicl[tracking])
   mlflow: false         # true: every episode a nested MLflow run, the run's summary, config and reports
   uri: null             # null: $MLFLOW_TRACKING_URI, else ./mlruns
@@ -63,7 +65,10 @@ hydra:
   run:
     dir: runs/${roboicl_path:${embodiment.name}-${model.name}}/${roboicl_path:${hydra.job.override_dirname}}
   sweep:
-    dir: multirun/${roboicl_path:${embodiment.name}-${model.name}}
+    # Under the launching shell's directory (ROBOICL_LAUNCH_DIR, set by the command line and sent to
+    # Ray workers by hydra/launcher=ray_cluster), so jobs a launcher runs elsewhere write where the
+    # sweep's comparison is gathered.
+    dir: ${oc.env:ROBOICL_LAUNCH_DIR,.}/multirun/${roboicl_path:${embodiment.name}-${model.name}}
     subdir: ${roboicl_path:${hydra.job.override_dirname}}
   job_logging:
     root:
@@ -75,7 +80,9 @@ hydra:
       override_dirname:
         # A key on the command line must not name the run directory, and a budget must not either:
         # raising one and rerunning the same command resumes the same run directory.
-        exclude_keys: [model.api_key, concurrency, budget.max_calls, budget.max_input_tokens,
+        # Nor where the episodes run (executor, concurrency) or the store the driver pins for workers.
+        exclude_keys: [model.api_key, concurrency, executor, executor.address, executor.num_cpus, executor.env,
+                       demo_store, budget.max_calls, budget.max_input_tokens,
                        budget.max_cost_usd, budget.run_max_cost_usd, budget.max_consecutive_refusals]
   help:
     app_name: roboicl

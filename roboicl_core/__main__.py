@@ -84,8 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     from hydra_plugins.roboicl_searchpath import register as register_searchpath
 
     register_searchpath()
-    from .preflight import preflight
+    from .preflight import pin_for_workers, preflight
 
+    args = pin_for_workers(args)
+    # The sweep directory's root (conf/config.yaml), resolved the same in jobs run elsewhere.
+    os.environ.setdefault("ROBOICL_LAUNCH_DIR", os.getcwd())
     problem = preflight(command, args)
     if problem is not None:
         from .artifacts import redact_text

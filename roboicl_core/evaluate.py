@@ -310,9 +310,10 @@ class EpisodeRunner:
 def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
-    if settings.concurrency > 1 and (model is not None or gate is not None):
-        raise ValueError("concurrency > 1 builds the model and the gate in each worker process from "
-                         "the settings; call run_suite with model=None and gate=None.")
+    remote = settings.executor == "ray"
+    if (remote or settings.concurrency > 1) and (model is not None or gate is not None):
+        raise ValueError("concurrency > 1 and executor=ray build the model and the gate in each worker "
+                         "from the settings; call run_suite with model=None and gate=None.")
     run_dir = Path(settings.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.rglob(".*.tmp"):  # left by an atomic write that a kill interrupted
@@ -356,14 +357,20 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
 
     runner = EpisodeRunner(settings, model, gate, progress)
     try:
-        if settings.concurrency > 1 and len(todo) > 1:
-            from .parallel import run_in_workers
-
-            # TRAIN is recorded here, once per task, so workers only read the store.
+        if remote or (settings.concurrency > 1 and len(todo) > 1):
+            # TRAIN is recorded here, once per task: local workers only read the store, Ray actors
+            # receive the bundles.
             for task in dict.fromkeys(t for t, _ in todo):
                 runner._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
             runner.close()
-            run_in_workers(settings, todo, finished, EpisodeRunner, bar)
+            if remote:
+                from .ray_executor import run_on_ray
+
+                run_on_ray(settings, todo, runner.trains, finished, EpisodeRunner, bar)
+            else:
+                from .parallel import run_in_workers
+
+                run_in_workers(settings, todo, finished, EpisodeRunner, bar)
         else:
             runner.prepare()
             for n, (task, layout) in enumerate(todo, start=1):

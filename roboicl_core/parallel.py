@@ -60,38 +60,54 @@ def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
     workers = min(settings.concurrency, len(todo))
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
                                initargs=(settings, tuple(secret_values()), make_runner))
+    try:
+        schedule(todo, workers, lambda task, layout: pool.submit(_run_one, task.name, layout), finished, bar=bar)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def schedule(todo: Sequence[tuple[TaskSpec, int]], workers: int,
+             submit: Callable[[TaskSpec, int], Future],
+             finished: Callable[[TaskSpec, int, dict[str, Any], int], None],
+             receive: Callable[[Any], dict[str, Any]] | None = None, bar: Any = None) -> None:
+    """Keep up to ``workers`` episodes in flight; hand each finished one to ``finished`` in this thread.
+
+    ``submit(task, layout)`` starts an episode and returns its future (a process pool's, or a Ray
+    object reference's ``future()``); ``receive(result)`` turns what it returns into the results
+    row (the Ray executor unpacks the episode's files there). A failed episode, or ``finished``
+    raising (the run budget), starts nothing more; episodes in flight are still recorded, then the
+    first error is raised.
+    """
     queue = list(todo)
     running: dict[Future, tuple[TaskSpec, int]] = {}
     error: BaseException | None = None
     left = len(todo)
-    try:
-        while queue or running:
-            while queue and error is None and len(running) < workers:
-                task, layout = queue.pop(0)
-                running[pool.submit(_run_one, task.name, layout)] = (task, layout)
-            if bar is not None:
-                bar.set_description(f"episodes ({len(running)} in flight)")
-            if not running:
-                break
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                task, layout = running.pop(future)
-                left -= 1
-                try:
-                    row = future.result()
-                except BaseException as exc:  # a worker's failure stops the suite like a sequential one
-                    error = error or exc
-                    continue
-                try:
-                    finished(task, layout, row, left if error is None else 0)
-                except BaseException as exc:
-                    error = error or exc
-            if error is not None:
-                queue.clear()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    while queue or running:
+        while queue and error is None and len(running) < workers:
+            task, layout = queue.pop(0)
+            running[submit(task, layout)] = (task, layout)
+        if bar is not None:
+            bar.set_description(f"episodes ({len(running)} in flight)")
+        if not running:
+            break
+        done, _ = wait(running, return_when=FIRST_COMPLETED)
+        for future in done:
+            task, layout = running.pop(future)
+            left -= 1
+            try:
+                result = future.result()
+                row = receive(result) if receive is not None else result
+            except BaseException as exc:  # a worker's failure stops the suite like a sequential one
+                error = error or exc
+                continue
+            try:
+                finished(task, layout, row, left if error is None else 0)
+            except BaseException as exc:
+                error = error or exc
+        if error is not None:
+            queue.clear()
     if error is not None:
         raise error
 
 
-__all__ = ["run_in_workers"]
+__all__ = ["run_in_workers", "schedule"]

@@ -10,6 +10,7 @@ same overrides with Hydra's compose API first and turns such a failure into one
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -63,4 +64,36 @@ def preflight(command: str, args: list[str]) -> str | None:
     return None
 
 
-__all__ = ["preflight"]
+def _quoted(value: str) -> str:
+    """``value`` as a Hydra override value (quoted when it holds more than path characters)."""
+    if re.fullmatch(r"[\w./~+-]+", value):
+        return value
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def pin_for_workers(args: list[str], cwd: Path | None = None, environ: dict[str, str] | None = None) -> list[str]:
+    """A multirun's command line with what a remote launcher's workers would resolve differently.
+
+    Hydra's Ray launcher runs each job in a cluster worker: a relative ``hydra.sweep.dir`` would be
+    taken from the worker's directory (where ``ray start`` ran) and ``${oc.env:ROBOICL_DEMO_STORE}``
+    from the worker's environment. A relative sweep directory given here is made absolute and a
+    store chosen by ``ROBOICL_DEMO_STORE`` is passed as ``demo_store=...`` (the default sweep
+    directory is under ``ROBOICL_LAUNCH_DIR``, see ``conf/config.yaml``). Other command lines are returned as is.
+    """
+    if not any(a in ("-m", "--multirun") for a in args):
+        return list(args)
+    cwd = Path.cwd() if cwd is None else cwd
+    environ = dict(os.environ) if environ is None else environ
+    out = []
+    for a in args:
+        key, eq, value = a.partition("=")
+        if key.lstrip("+") == "hydra.sweep.dir" and eq and value and not value.startswith(("/", "$")):
+            a = f"{key}={_quoted(str(cwd / value))}"
+        out.append(a)
+    store = environ.get("ROBOICL_DEMO_STORE")
+    if store and not any(a.lstrip("+").startswith("demo_store=") for a in args):
+        out.append(f"demo_store={_quoted(str(Path(store).expanduser().absolute()))}")
+    return out
+
+
+__all__ = ["pin_for_workers", "preflight"]

@@ -64,17 +64,24 @@ class SharedRateLimit:
             with self._locked():
                 now = self.clock()
                 sent = self._read(now)
-                fits = ((self.requests is None or len(sent) + 1 <= self.requests)
-                        and (self.tokens is None or sum(s[1] for s in sent) + tokens <= self.tokens))
-                if fits:
+                pause = window_pause(sent, now, tokens, self.requests, self.tokens, self.window_s)
+                if pause is None:
                     sent.append([now, tokens])
                     atomic_write_text(self.path, json.dumps(sent), durable=False)
                     self.waited_s += waited
                     return waited
-                # The earliest moment something leaves the window.
-                pause = max(0.01, sent[0][0] + self.window_s - now) if sent else 0.01
             self.sleep(pause)
             waited += pause
 
 
-__all__ = ["SharedRateLimit"]
+def window_pause(sent: list[list[float]], now: float, tokens: int, requests: int | None,
+                 token_cap: int | None, window_s: float) -> float | None:
+    """``None`` when one more request of ``tokens`` fits the window ``sent`` (``[time, tokens]`` pairs
+    younger than ``window_s``); else the seconds until the earliest of them leaves it."""
+    fits = ((requests is None or len(sent) + 1 <= requests)
+            and (token_cap is None or sum(s[1] for s in sent) + tokens <= token_cap))
+    if fits:
+        return None
+    return max(0.01, sent[0][0] + window_s - now) if sent else 0.01
+
+__all__ = ["SharedRateLimit", "window_pause"]

@@ -70,6 +70,10 @@ class RunSettings:
     """``model.max_requests_per_minute`` / ``model.max_tokens_per_minute``, shared by all workers of the run."""
     tracking: dict[str, Any] = field(default_factory=dict)
     """``tracking.*`` (mlflow, uri, experiment): what the tracking plugin logs to."""
+    executor: str = "local"
+    """Where episodes run: ``local`` (this machine) or ``ray`` (a Ray cluster); not in the fingerprint."""
+    executor_options: dict[str, Any] = field(default_factory=dict)
+    """``executor.*`` of ``executor=ray``: address, num_cpus, env."""
     """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
@@ -132,7 +136,7 @@ KNOWN_KEYS = frozenset({
     "embodiment", "task", "tasks", "model", "memory", "gate", "command", "shots", "blocks_per_demo",
     "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
     "step_limit", "demo_store", "run_dir", "video", "plan_rows",
-    "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking",
+    "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking", "executor",
 })
 """Top-level settings this module reads (``EXTRA_KEYS`` are read elsewhere)."""
 
@@ -272,6 +276,39 @@ def _command(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any], dict[str, Any
     return command, export, tracking
 
 
+#: ``executor=<name>``: the options each executor takes.
+EXECUTORS = {"local": frozenset(), "ray": frozenset({"address", "num_cpus", "env"})}
+
+
+def _executor(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``executor.name`` and its options; ``executor=ray`` needs Ray installed."""
+    node = dict(cfg.get("executor") or {"name": "local"})
+    name = node.pop("name", "local")
+    if name not in EXECUTORS:
+        raise ConfigError(f"executor={name!r} is not valid; use executor=local or executor=ray.")
+    unknown = sorted(set(node) - EXECUTORS[name])
+    if unknown:
+        known = ", ".join(sorted(EXECUTORS[name])) or "none"
+        raise ConfigError(f"executor={name} takes no option {', '.join(unknown)} (its options: {known}).")
+    if name == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ConfigError('executor=ray needs Ray; install the extra: pip install -e ".[ray]".')
+        cpus = node.get("num_cpus", 1)
+        if isinstance(cpus, bool) or not isinstance(cpus, (int, float)) or not cpus > 0:
+            raise ConfigError(f"executor.num_cpus={cpus!r} is not valid; use a number > 0 (CPUs per episode).")
+        env = node.get("env") or []
+        if isinstance(env, str) or not all(isinstance(e, str) and e for e in env):
+            raise ConfigError(f"executor.env={env!r} is not valid; use a list of variable names, e.g. "
+                              "executor.env=[OPENAI_API_KEY].")
+        address = node.get("address", "auto")
+        if address is not None and not isinstance(address, str):
+            raise ConfigError(f"executor.address={address!r} is not valid; use auto, HOST:PORT, ray://HOST:PORT or null.")
+        node = {"address": address, "num_cpus": cpus, "env": list(env)}
+    return name, node
+
+
 def _refuse_unknown_keys(cfg: Mapping[str, Any]) -> None:
     unknown = sorted(set(cfg) - KNOWN_KEYS - EXTRA_KEYS)
     if unknown:
@@ -314,6 +351,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
                     f"{task.name!r}; set plan_rows>={h} (or plan_rows=null for no reuse)."
                 )
     command, export, tracking = _command(cfg)
+    executor, executor_options = _executor(cfg)
     _refuse_unknown_keys(cfg)
     if len(set(layouts)) != len(layouts):
         raise ConfigError(f"layouts={list(layouts)} names a layout twice; each layout runs once, list it once.")
@@ -329,6 +367,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         video=video, extra={k: v for k, v in cfg.items() if k not in KNOWN_KEYS}, plan_rows=plan_rows,
         max_reused_segments=max_reused, budget=_budget(cfg.get("budget")), blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1), export=export, tracking=tracking,
+        executor=executor, executor_options=executor_options,
     )
 
 
