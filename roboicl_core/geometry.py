@@ -22,6 +22,11 @@ SMALL_ANGLE_RAD = 1e-10
 QUAT_NORM_TOLERANCE = 0.05
 
 
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm of a real vector: ``sqrt(v . v)``, what ``np.linalg.norm`` computes, without its dispatch."""
+    return math.sqrt(float(v.dot(v)))
+
+
 def _vec(values: ArrayLike, n: int, what: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.shape != (n,):
@@ -52,7 +57,7 @@ def quat_conj(q: ArrayLike) -> np.ndarray:
 def quat_normalize(q: ArrayLike) -> np.ndarray:
     """``q / |q|``; a zero or non-finite quaternion raises ``ValueError``."""
     q = _vec(q, 4, "quaternion")
-    n = float(np.linalg.norm(q))
+    n = _norm(q)
     if not np.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {q.tolist()}")
     return q / n
@@ -61,11 +66,11 @@ def quat_normalize(q: ArrayLike) -> np.ndarray:
 def quat_from_rotvec(r: ArrayLike) -> np.ndarray:
     """Unit quaternion of rotation vector ``r`` (axis * angle)."""
     r = _vec(r, 3, "rotation vector")
-    theta = float(np.linalg.norm(r))
+    theta = _norm(r)
     if theta <= SMALL_ANGLE_RAD:
-        return quat_normalize(np.r_[1.0, 0.5 * r])
+        return quat_normalize(np.concatenate(([1.0], 0.5 * r)))
     s = math.sin(0.5 * theta) / theta
-    return np.r_[math.cos(0.5 * theta), s * r]
+    return np.concatenate(([math.cos(0.5 * theta)], s * r))
 
 
 def rotvec_from_quat(q: ArrayLike) -> np.ndarray:
@@ -74,7 +79,7 @@ def rotvec_from_quat(q: ArrayLike) -> np.ndarray:
     if q[0] < 0.0:
         q = -q
     v = q[1:]
-    s = float(np.linalg.norm(v))
+    s = _norm(v)
     if s < 1e-12:
         # sin(θ/2) ≈ θ/2, so r ≈ 2 v; exact to first order and avoids 0/0.
         return 2.0 * v
@@ -125,7 +130,7 @@ def orientation_error(q1: ArrayLike, q2: ArrayLike) -> float:
     """Angle between two orientations: ``2 acos(min(1, |<q1,q2>| / (|q1||q2|)))`` (radians)."""
     a = _vec(q1, 4, "quaternion")
     b = _vec(q2, 4, "quaternion")
-    denom = float(np.linalg.norm(a) * np.linalg.norm(b))
+    denom = _norm(a) * _norm(b)
     if denom <= 0.0:
         raise ValueError("orientation_error needs non-zero quaternions")
     return 2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))) / denom))
@@ -141,20 +146,20 @@ def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> np.ndarray:
     pose = _vec(pose7, 7, "pose")
     delta = _vec(delta6, 6, "pose increment")
     q = quat_mul(quat_from_rotvec(delta[3:]), pose[3:])
-    n = float(np.linalg.norm(q))
+    n = _norm(q)
     if not np.isfinite(n) or abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         raise ValueError(
             f"accumulated quaternion norm {n:.6g} is more than {QUAT_NORM_TOLERANCE} from 1; "
             "the starting pose's quaternion is not a unit quaternion"
         )
-    return np.r_[pose[:3] + delta[:3], q / n]
+    return np.concatenate((pose[:3] + delta[:3], q / n))
 
 
 def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> np.ndarray:
     """The increment that ``accumulate_pose`` turns ``pose_from`` into ``pose_to`` with."""
     a = _vec(pose_from, 7, "pose")
     b = _vec(pose_to, 7, "pose")
-    return np.r_[b[:3] - a[:3], rotvec_between(b[3:], a[3:])]
+    return np.concatenate((b[:3] - a[:3], rotvec_between(b[3:], a[3:])))
 
 
 def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
@@ -162,8 +167,8 @@ def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
     """One step from ``pose`` towards ``goal``: the ``pose_delta``, its translation and rotation
     each scaled down to their bound, and whether this step arrives (both parts within bound)."""
     d = pose_delta(pose, goal)
-    dist = float(np.linalg.norm(d[:3]))
-    angle = float(np.linalg.norm(d[3:]))
+    dist = _norm(d[:3])
+    angle = _norm(d[3:])
     if dist > max_translation:
         d[:3] *= max_translation / dist
     if angle > max_rotation:

@@ -292,7 +292,7 @@ class KinematicChain:
     def fk(self, q: Sequence[float]) -> np.ndarray:
         """World pose ``[x, y, z, qw, qx, qy, qz]`` of the tip at joint positions ``q``."""
         M = self._placement(self._to_pin(q))
-        return np.r_[M.translation, mat_to_quat(M.rotation)]
+        return np.concatenate((M.translation, mat_to_quat(M.rotation)))
 
     def clip(self, q: Sequence[float]) -> np.ndarray:
         """``q`` clipped to the joint limits."""
@@ -379,7 +379,7 @@ class KinematicChain:
         )
         return IKResult(q=self._from_pin(qp), success=ok, position_error_m=pos_err,
                         rotation_error_rad=rot_err, iterations=done,
-                        reached_pose=np.r_[M.translation, mat_to_quat(M.rotation)])
+                        reached_pose=np.concatenate((M.translation, mat_to_quat(M.rotation))))
 
 
 #: Weight of rotation (rad) against translation (m) when the solver compares errors: 1 mrad ~ 0.1 mm.

@@ -356,7 +356,7 @@ class BimanualEmbodiment:
             arms[a] = ArmState(
                 joints=sc.data.qpos[sc.qadr[a]].copy(),
                 gripper=float(self._grippers[a]),
-                ee_pose=np.r_[sc.data.xpos[b], sc.data.xquat[b]].copy(),
+                ee_pose=np.concatenate((sc.data.xpos[b], sc.data.xquat[b])),
             )
         return RobotState(arms=arms)
 

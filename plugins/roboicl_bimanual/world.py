@@ -77,7 +77,7 @@ class World:
 
     def ee_pose(self, arm: str) -> np.ndarray:
         b = self._link6[arm]
-        return np.r_[self.data.xpos[b], self.data.xquat[b]]
+        return np.concatenate((self.data.xpos[b], self.data.xquat[b]))
 
     def ee_mat(self, arm: str) -> np.ndarray:
         return self.data.xmat[self._link6[arm]].reshape(3, 3).copy()

@@ -1,0 +1,98 @@
+"""Where a bimanual episode's wall time goes: physics, rendering, the model, and the harness.
+
+Runs a short bimanual suite in this process (``model=scripted``, latency 0, video off) with timers
+around the embodiment's ``apply`` (physics: the control step and its MuJoCo sub-steps), its
+``render`` (one camera), the model's ``propose`` (the scripted expert's planning) and, inside the
+harness, the IK, the JPEG encoding and the run-directory writes. The harness is everything else
+in the episode: validation, guards, receipts, memory selection, request building, accounting and
+files. Prints seconds per category, per call, and the harness as a share of physics + rendering
+(the issue's target is <= 25 %).
+
+    MUJOCO_GL=egl python benchmarks/bench_harness.py [--tasks pick_by_language,swap_blocks] [--layouts 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import functools
+import os
+import tempfile
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+
+SPENT: dict[str, float] = collections.defaultdict(float)
+_ACTIVE: list[str] = []
+
+
+def timed(owner: type | object, name: str, label: str) -> None:
+    """Wrap ``owner.name`` so its time counts as ``label`` (outermost label wins when nested)."""
+    original = getattr(owner, name)
+
+    @functools.wraps(original)
+    def wrapper(*args, **kwargs):
+        if _ACTIVE:
+            return original(*args, **kwargs)
+        _ACTIVE.append(label)
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            SPENT[label] += time.perf_counter() - t0
+            _ACTIVE.pop()
+
+    setattr(owner, name, wrapper)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tasks", default="pick_by_language,swap_blocks")
+    ap.add_argument("--layouts", type=int, default=2)
+    args = ap.parse_args()
+
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    from roboicl_bimanual.embodiment import BimanualEmbodiment
+    from roboicl_core import artifacts, images, plugins
+    from roboicl_core.evaluate import run_suite
+    from roboicl_core.settings import resolve
+    from roboicl_models.scripted import ScriptedModel
+
+    timed(BimanualEmbodiment, "apply", "physics")
+    timed(BimanualEmbodiment, "render", "rendering")
+    timed(ScriptedModel, "propose", "model")
+    timed(BimanualEmbodiment, "solve_ik", "harness: IK")
+    timed(images, "encode_jpeg", "harness: JPEG encoding")
+    for method in ("request", "reply", "describe", "receipt", "step", "decision_frame", "close"):
+        if hasattr(artifacts.EpisodeArtifacts, method):
+            timed(artifacts.EpisodeArtifacts, method, "harness: run-directory writes")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        with initialize_config_module("roboicl_conf", version_base="1.3"):
+            cfg = compose("config", overrides=[
+                "embodiment=bimanual", f"tasks=[{args.tasks}]", f"layouts={args.layouts}", "video=false",
+                f"run_dir={tmp}/run", f"demo_store={tmp}/demos"])
+        settings = resolve(OmegaConf.to_container(cfg, resolve=True), plugins.registry())
+        t0 = time.perf_counter()
+        rows = run_suite(settings, progress=False)
+        total = time.perf_counter() - t0
+    walls = sum(r["wall_seconds"] for r in rows)
+    calls = sum(r["model_calls"] for r in rows)
+    measured = {k: v for k, v in SPENT.items()}
+    inner = sum(v for k, v in measured.items() if k.startswith("harness: "))
+    sim = measured.get("physics", 0.0) + measured.get("rendering", 0.0)
+    harness = walls - sim - measured.get("model", 0.0)
+    print(f"{len(rows)} episodes, {calls} calls, episode walls {walls:.2f} s (suite {total:.2f} s with set-up)")
+    for label in ("physics", "rendering", "model", *sorted(k for k in measured if k.startswith("harness: "))):
+        v = measured.get(label, 0.0)
+        print(f"  {label:<32} {v:7.2f} s  {1000 * v / max(calls, 1):7.1f} ms/call")
+    print(f"  {'harness: the rest':<32} {harness - inner:7.2f} s  {1000 * (harness - inner) / max(calls, 1):7.1f} ms/call")
+    print(f"harness {harness:.2f} s = {100 * harness / sim:.1f} % of physics + rendering ({sim:.2f} s); "
+          f"{100 * harness / walls:.1f} % of the episode walls")
+
+
+if __name__ == "__main__":
+    main()
