@@ -51,6 +51,18 @@ def test_every_config_group_folder_ships_in_the_wheel():
 
     project = tomllib.loads((REPO / "pyproject.toml").read_text())
     setuptools = project["tool"]["setuptools"]
-    groups = {f"roboicl_conf.{p.name}" for p in (REPO / "conf").iterdir() if p.is_dir() and any(p.glob("*.yaml"))}
+    conf = REPO / "conf"
+    groups = {"roboicl_conf." + ".".join(p.relative_to(conf).parts) for p in conf.rglob("*")
+              if p.is_dir() and any(p.glob("*.yaml"))}
+    assert "roboicl_conf.hydra.launcher" in groups
     assert groups <= set(setuptools["packages"]), groups - set(setuptools["packages"])
     assert groups <= set(setuptools["package-data"]), groups - set(setuptools["package-data"])
+
+
+def test_one_opencv_distribution_owns_cv2():
+    """robosuite needs opencv-python; a second OpenCV wheel would overwrite its cv2/ files."""
+    from importlib.metadata import distributions
+
+    owners = sorted({d.metadata["Name"] for d in distributions()
+                     if any(str(f).startswith("cv2/") for f in (d.files or ()))})
+    assert owners == ["opencv-python"], owners

@@ -40,3 +40,15 @@ def test_readme_and_docs_links_resolve_inside_the_repository():
             if target.startswith(("http://", "https://", "mailto:")):
                 continue
             assert (doc.parent / target).exists(), f"{doc.name} links {target}, which is not in the repository"
+
+
+def test_every_task_is_listed_with_its_category_and_step_limit():
+    from roboicl_core import plugins
+
+    start = README.index("## Tasks")
+    table = README[start:README.index("\n## ", start + 1)]
+    registry = plugins.registry()
+    for embodiment in ("franka", "bimanual"):
+        for task in registry.tasks_for(embodiment):
+            row = f"| `{embodiment}` | `{task.name}` | {task.category} | {task.step_limit} |"
+            assert row in table, f"README's task table lacks or misstates {embodiment}/{task.name}: {row}"
