@@ -47,10 +47,13 @@ run_dir: ${hydra:runtime.output_dir}
 video: true             # write an MP4 of the camera mosaic per episode
 concurrency: 1          # episodes of the suite in flight at once, each in its own worker process
                         # (executor=ray: each in its own Ray actor)
-tracking:               # log episodes and the run summary to an experiment tracker (extra: roboicl[tracking])
+tracking:               # log episodes and the run summary to experiment trackers (extras: roboicl[tracking], roboicl[wandb])
   mlflow: false         # true: every episode a nested MLflow run, the run's summary, config and reports
   uri: null             # null: $MLFLOW_TRACKING_URI, else ./mlruns
-  experiment: roboicl
+  experiment: roboicl    # the MLflow experiment / the W&B project
+  wandb: false          # true: the run in Weights & Biases, its episodes as history steps and one table
+  wandb_mode: offline   # offline (wandb sync uploads later) | online (needs WANDB_API_KEY)
+  wandb_dir: null       # where W&B writes (null: $WANDB_DIR or ./wandb)
 export:                 # `python -m roboicl_core export ...`: the store's demonstrations in another format
   format: lerobot       # lerobot (a LeRobot v3.0 dataset folder) | robomimic (one HDF5 file)
   out: null             # where (null: exports/<embodiment>/<task>-<format>[.hdf5])

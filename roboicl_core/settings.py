@@ -265,6 +265,13 @@ def _command(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any], dict[str, Any
 
         if importlib.util.find_spec("mlflow") is None:
             raise ConfigError("tracking.mlflow=true needs MLflow; install the extra: pip install 'roboicl[tracking]'.")
+    if tracking.get("wandb"):
+        import importlib.util
+
+        if importlib.util.find_spec("wandb") is None:
+            raise ConfigError("tracking.wandb=true needs W&B; install the extra: pip install 'roboicl[wandb]'.")
+        if tracking.get("wandb_mode", "offline") not in ("offline", "online"):
+            raise ConfigError(f"tracking.wandb_mode={tracking.get('wandb_mode')!r} is not valid; use offline or online.")
     if command == "export":
         from .export import FORMATS
 

@@ -1,4 +1,6 @@
-"""``tracking.mlflow=true``: every episode and the run's summary, config and reports in MLflow.
+"""Experiment tracking: ``tracking.mlflow=true`` logs to MLflow, ``tracking.wandb=true`` to W&B.
+
+MLflow (this module): every episode and the run's summary, config and reports.
 
 One MLflow run stands for one RoboICL run directory (its id is kept in ``<run_dir>/mlflow_run_id``,
 so a resumed run keeps logging into the same MLflow run); each episode is a nested run with the
@@ -10,6 +12,9 @@ gets the summary (Overall, per-task means, calls, tokens, cost), the settings as
 ``./mlruns``). MLflow keeps its plain-directory store in maintenance mode and refuses it unless
 ``MLFLOW_ALLOW_FILE_STORE=true``; this plugin sets that for ``file:`` and plain-path URIs only. The
 plugin does nothing unless ``tracking.mlflow`` is true, and imports MLflow only then.
+
+W&B: ``wandb_log`` (same summary and files; episodes as history steps and one table), imported
+only when ``tracking.wandb`` is true.
 """
 
 from __future__ import annotations
@@ -30,10 +35,28 @@ EPISODE_PARAMS = ("task", "category", "layout", "seed", "shots", "blocks_per_dem
 RUN_ID_FILE = "mlflow_run_id"
 
 
+def _tracking(context: Any) -> dict[str, Any]:
+    return dict(getattr(getattr(context, "settings", None), "tracking", None) or {})
+
+
 def _options(context: Any) -> dict[str, Any] | None:
-    settings = getattr(context, "settings", None)
-    tracking = getattr(settings, "tracking", None) or {}
+    tracking = _tracking(context)
     return tracking if tracking.get("mlflow") else None
+
+
+def _run_params(settings: Any) -> dict[str, Any]:
+    names = ("embodiment", "model", "memory", "shots", "blocks_per_demo", "memory_slots", "gate")
+    return {k: v for k in names if (v := getattr(settings, k, None)) is not None}
+
+
+def _run_metrics(summary: dict[str, Any]) -> dict[str, float]:
+    metrics = {"overall": summary.get("overall"), "episodes": summary.get("episodes")}
+    for task, values in (summary.get("tasks") or {}).items():
+        metrics[f"{task}.mean_score"] = values.get("mean_score")
+        metrics[f"{task}.success_rate"] = values.get("success_rate")
+    for key, value in (summary.get("resources") or {}).items():
+        metrics[key] = value
+    return {k: v for k, raw in metrics.items() if (v := _number(raw)) is not None}
 
 
 def _client(options: dict[str, Any]) -> Any:
@@ -69,6 +92,12 @@ def _number(value: Any) -> float | None:
 
 @hookimpl
 def roboicl_episode_end(context: Any, result: Any) -> None:
+    tracking = _tracking(context)
+    if tracking.get("wandb"):
+        from .wandb_log import log_episode
+
+        log_episode(tracking, Path(context.run_dir), _run_params(context.settings),
+                    {k: v for k in EPISODE_METRICS if (v := _number(result.get(k))) is not None})
     options = _options(context)
     if options is None:
         return
@@ -88,35 +117,28 @@ def roboicl_episode_end(context: Any, result: Any) -> None:
 
 @hookimpl
 def roboicl_run_end(context: Any) -> None:
-    options = _options(context)
-    if options is None:
+    tracking = _tracking(context)
+    metrics = _run_metrics(context.summary or {})
+    params = _run_params(context.settings)
+    run_dir = Path(context.run_dir)
+    if tracking.get("wandb"):
+        from .wandb_log import log_run
+
+        log_run(tracking, run_dir, params, metrics, list(context.rows or []))
+    if not tracking.get("mlflow"):
         return
     from mlflow.entities import Metric, Param
 
-    run_dir = Path(context.run_dir)
-    client = _client(options)
-    parent = _parent(client, options, run_dir)
-    summary = context.summary or {}
+    client = _client(tracking)
+    parent = _parent(client, tracking, run_dir)
     now = int(__import__("time").time() * 1000)
-    metrics = {"overall": summary.get("overall"), "episodes": summary.get("episodes")}
-    for task, values in (summary.get("tasks") or {}).items():
-        metrics[f"{task}.mean_score"] = values.get("mean_score")
-        metrics[f"{task}.success_rate"] = values.get("success_rate")
-    for key, value in (summary.get("resources") or {}).items():
-        metrics[key] = value
-    settings = context.settings
-    params = {"embodiment": getattr(settings, "embodiment", None), "model": getattr(settings, "model", None),
-              "memory": getattr(settings, "memory", None), "shots": getattr(settings, "shots", None),
-              "blocks_per_demo": getattr(settings, "blocks_per_demo", None),
-              "memory_slots": getattr(settings, "memory_slots", None), "gate": getattr(settings, "gate", None)}
     logged = client.get_run(parent).data.params  # MLflow refuses a param twice (a resumed run logs again)
     client.log_batch(
         parent,
-        metrics=[Metric(k, v, now, 0) for k, raw in metrics.items() if (v := _number(raw)) is not None],
-        params=[Param(k, str(v)) for k, v in params.items() if v is not None and k not in logged],
+        metrics=[Metric(k, v, now, 0) for k, v in metrics.items()],
+        params=[Param(k, str(v)) for k, v in params.items() if k not in logged],
     )
     for name in ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png"):
         if (run_dir / name).exists():
             client.log_artifact(parent, str(run_dir / name))
     client.set_terminated(parent, "FINISHED")
-
