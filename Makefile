@@ -22,7 +22,7 @@ test: setup lint
 	$(PY) -m pytest -m "slow or not slow" -q
 
 lint: setup
-	$(PY) -m ruff check roboicl_core plugins tests benchmarks examples
+	$(PY) -m ruff check src tests benchmarks examples
 
 test-fast: setup
 	$(PY) -m pytest -q

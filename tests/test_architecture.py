@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ["roboicl_core", *sorted(str(p.relative_to(REPO)) for p in (REPO / "plugins").glob("roboicl_*"))]
+PACKAGES = sorted(str(p.relative_to(REPO)) for p in (REPO / "src").glob("roboicl_*") if p.name != "roboicl_conf")
 
 
 def _cycles(package: Path) -> set[tuple[str, ...]]:

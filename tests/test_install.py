@@ -51,7 +51,7 @@ def test_every_config_group_folder_ships_in_the_wheel():
 
     project = tomllib.loads((REPO / "pyproject.toml").read_text())
     setuptools = project["tool"]["setuptools"]
-    conf = REPO / "conf"
+    conf = REPO / "src" / "roboicl_conf"
     groups = {"roboicl_conf." + ".".join(p.relative_to(conf).parts) for p in conf.rglob("*")
               if p.is_dir() and any(p.glob("*.yaml"))}
     assert "roboicl_conf.hydra.launcher" in groups

@@ -17,7 +17,7 @@ def _knob_table() -> str:
 
 
 def test_every_top_level_knob_and_config_group_is_in_the_knobs_table():
-    config = yaml.safe_load((REPO / "conf" / "config.yaml").read_text())
+    config = yaml.safe_load((REPO / "src" / "roboicl_conf" / "config.yaml").read_text())
     groups = {next(iter(d)).replace("optional ", "") for d in config["defaults"] if isinstance(d, dict)}
     knobs = (set(config) - {"defaults", "hydra"}) | groups
     documented = set(re.findall(r"`([a-z_]+)[`.=]", _knob_table()))
@@ -25,7 +25,7 @@ def test_every_top_level_knob_and_config_group_is_in_the_knobs_table():
 
 
 def test_every_option_of_a_nested_knob_is_in_the_table():
-    config = yaml.safe_load((REPO / "conf" / "config.yaml").read_text())
+    config = yaml.safe_load((REPO / "src" / "roboicl_conf" / "config.yaml").read_text())
     table = _knob_table()
     for parent in ("budget", "export"):
         for key in config[parent]:

@@ -246,7 +246,7 @@ def _factory(cls: type) -> Callable[..., MemorySelector]:
         if options:
             raise TypeError(
                 f"memory selector {cls.name!r} takes no options, got {sorted(options)}; remove "
-                f"them from conf/memory/{cls.name}.yaml or the command line."
+                f"them from roboicl_conf/memory/{cls.name}.yaml or the command line."
             )
         return cls()
 

@@ -254,7 +254,7 @@ def provenance() -> dict[str, Any]:
         pass
     versions = {}
     for dist in ("roboicl", "numpy", "mujoco", "robosuite", "pin", "litellm", "hydra-core", "pluggy",
-                 "opencv-python-headless", "h5py"):
+                 "opencv-python", "h5py"):
         try:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

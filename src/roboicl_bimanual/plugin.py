@@ -12,7 +12,7 @@ from roboicl_core import hookimpl
 
 from .tasks import TASKS
 
-#: Options ``conf/embodiment/bimanual.yaml`` (or ``embodiment.<key>=...``) may set.
+#: Options ``roboicl_conf/embodiment/bimanual.yaml`` (or ``embodiment.<key>=...``) may set.
 OPTIONS = {
     "render": "render camera images at decision points (false: state-only observations)",
     "ik_iterations": "most damped-least-squares iterations per control step (default 20; stops at the tolerance)",
@@ -26,7 +26,7 @@ def make_bimanual(**config: Any) -> Any:
         known = ", ".join(f"{k} ({v})" for k, v in OPTIONS.items())
         raise ValueError(
             f"unknown bimanual embodiment option(s) {', '.join(unknown)}; remove them from "
-            f"conf/embodiment/bimanual.yaml or the command line. Known options: {known}"
+            f"roboicl_conf/embodiment/bimanual.yaml or the command line. Known options: {known}"
         )
     from .embodiment import BimanualEmbodiment
 

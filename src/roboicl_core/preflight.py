@@ -78,7 +78,7 @@ def pin_for_workers(args: list[str], cwd: Path | None = None, environ: dict[str,
     taken from the worker's directory (where ``ray start`` ran) and ``${oc.env:ROBOICL_DEMO_STORE}``
     from the worker's environment. A relative sweep directory given here is made absolute and a
     store chosen by ``ROBOICL_DEMO_STORE`` is passed as ``demo_store=...`` (the default sweep
-    directory is under ``ROBOICL_LAUNCH_DIR``, see ``conf/config.yaml``). Other command lines are returned as is.
+    directory is under ``ROBOICL_LAUNCH_DIR``, see ``roboicl_conf/config.yaml``). Other command lines are returned as is.
     """
     if not any(a in ("-m", "--multirun") for a in args):
         return list(args)

@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     from .preflight import pin_for_workers, preflight
 
     args = pin_for_workers(args)
-    # The sweep directory's root (conf/config.yaml), resolved the same in jobs run elsewhere.
+    # The sweep directory's root (roboicl_conf/config.yaml), resolved the same in jobs run elsewhere.
     os.environ.setdefault("ROBOICL_LAUNCH_DIR", os.getcwd())
     problem = preflight(command, args)
     if problem is not None:
