@@ -6,8 +6,11 @@ messages, compared byte for byte) each request shares with a request sent before
 OpenAI's granularity (nothing below 1,024 tokens, then 128-token steps), weighted by the project's
 token estimate. Beside it: the share the replies report (``usage.cached_input_tokens /
 input_tokens``; provider counters for real models, the offline estimate for ``scripted``) and the
-share inside the request's own cache marks (what an optimistic estimate counts). Figures for all
-calls and for calls >= 6 (the reference harness measured 91.4-94.3 % from provider counters).
+share inside the request's own cache marks (what an optimistic estimate counts), and the ceiling:
+the share of the request already sent in the previous request in any position (1 - fresh tokens /
+total), which no memory layout showing the same content can beat, since what a call adds (its act
+call, receipt and result observation) is new. Figures for all calls and for calls >= 6 (the
+reference harness measured 91.4-94.3 % from provider counters).
 
     python benchmarks/bench_cache.py RUN_DIR [RUN_DIR ...]
     python benchmarks/bench_cache.py --run      # franka lift K=3, bimanual swap_blocks K=1, build_tower K=0
@@ -75,10 +78,13 @@ def measure(run_dir: Path, remembered: int = 8) -> dict:
             fp = fingerprint(request)
             total = sum(t for _, t in fp)
             best = max((shared_prefix_tokens(fp, s) for s in seen[-remembered:]), default=0)
+            before = {d for d, _ in seen[-1]} if seen and path.stem != "0000" else set()
+            fresh = sum(t for d, t in fp if d not in before)
             seen.append(fp)
             reported = (usage.get("cached_input_tokens") or 0) / usage["input_tokens"] if usage.get("input_tokens") else None
             rows.append({"call": int(path.stem), "measured": provider_granularity(best) / total,
-                         "reported": reported, "marked": _marked_share(request, fp)})
+                         "reported": reported, "marked": _marked_share(request, fp),
+                         "ceiling": provider_granularity(total - fresh) / total})
     return {"rows": rows}
 
 
@@ -90,7 +96,8 @@ def _summary(label: str, rows: list[dict]) -> str:
     late = [r for r in rows if r["call"] >= 6]
     return (f"{label:<28} calls {len(rows):>4}  measured {mean('measured', rows):.3f} (calls>=6 {mean('measured', late):.3f})"
             f"  reported {mean('reported', rows):.3f} ({mean('reported', late):.3f})"
-            f"  marked-prefix {mean('marked', rows):.3f} ({mean('marked', late):.3f})")
+            f"  marked-prefix {mean('marked', rows):.3f} ({mean('marked', late):.3f})"
+            f"  ceiling {mean('ceiling', rows):.3f} ({mean('ceiling', late):.3f})")
 
 
 def main() -> None:

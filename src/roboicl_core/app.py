@@ -166,13 +166,13 @@ def _record(settings: RunSettings) -> None:
     store = DemoStore(settings.demo_store)
     factory = plugins.registry().get("embodiment", settings.embodiment)
     for task in settings.tasks:
-        if settings.extra.get("repair"):
+        if settings.repair:
             kept, dropped = store.repair(task.embodiment, task.name)
             print(f"{task.embodiment}/{task.name}: repaired {store.path(task.embodiment, task.name)}: kept "
                   f"{len(kept)} demonstrations, dropped {', '.join(dropped) or 'none'}")
         have = store.count(task.embodiment, task.name)
         ensure_demonstrations(store, lambda: factory(**settings.embodiment_options), task,
-                              have + settings.episodes if settings.extra.get("append") else settings.episodes,
+                              have + settings.episodes if settings.append else settings.episodes,
                               seed=settings.seed)
         print(f"{task.embodiment}/{task.name}: {store.count(task.embodiment, task.name)} demonstrations "
               f"in {store.path(task.embodiment, task.name)}")

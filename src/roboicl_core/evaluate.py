@@ -64,8 +64,8 @@ def fingerprint(settings: RunSettings) -> str:
         keys["max_reused_segments"] = settings.max_reused_segments
     if settings.shots and settings.demos != "store":
         keys["demos"], keys["demos_options"] = settings.demos, settings.demos_options
-    if settings.shots and settings.extra.get("window_method", "uniform") != "uniform":
-        keys["window_method"] = settings.extra["window_method"]
+    if settings.shots and settings.window_method != "uniform":
+        keys["window_method"] = settings.window_method
     return hashlib.sha256(json.dumps(keys, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -150,7 +150,7 @@ def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
         trajectories = store.load(task.embodiment, task.name, spec, settings.shots)
     else:
         trajectories = imported_demonstrations(settings, task, spec)
-    method = "terminal_fallback" if task.terminal_fallback else settings.extra.get("window_method", "uniform")
+    method = "terminal_fallback" if task.terminal_fallback else settings.window_method
     count = settings.blocks_per_demo
     if settings.blocks_auto:
         # J=auto follows the paper (12 at K=1, 5 at K>=2) where the demonstrations are long enough;

@@ -51,7 +51,12 @@ class RunSettings:
     demo_store: str
     run_dir: str
     video: bool
-    extra: dict[str, Any] = field(default_factory=dict)
+    window_method: str = "uniform"
+    """How TRAIN windows are chosen: ``uniform`` (the paper's rule) or ``gripper_events`` (its shot-scaling heuristic)."""
+    append: bool = False
+    """``record +append=true``: record ``episodes`` more demonstrations than those stored."""
+    repair: bool = False
+    """``record +repair=true``: first keep a damaged store's good demonstrations (``DemoStore.repair``)."""
     plan_rows: int | None = None
     """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
     max_reused_segments: int | None = None
@@ -78,6 +83,15 @@ class RunSettings:
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
+
+    @property
+    def extra(self) -> dict[str, Any]:
+        """Deprecated: ``window_method``, ``append`` and ``repair`` are fields now."""
+        import warnings
+
+        warnings.warn("RunSettings.extra is deprecated; read settings.window_method, settings.append and "
+                      "settings.repair", DeprecationWarning, stacklevel=2)
+        return {"window_method": self.window_method, "append": self.append, "repair": self.repair}
 
 
 def auto_blocks(shots: int) -> int:
@@ -137,8 +151,9 @@ KNOWN_KEYS = frozenset({
     "memory_slots", "horizon", "layouts", "seed", "image_cap", "max_corrections", "episodes",
     "step_limit", "demo_store", "run_dir", "video", "plan_rows",
     "max_reused_segments", "budget", "concurrency", "export", "demos", "tracking", "executor",
+    "window_method", "append", "repair",
 })
-"""Top-level settings this module reads (``EXTRA_KEYS`` are read elsewhere)."""
+"""Every top-level setting: each is a field of ``RunSettings`` (or read into one)."""
 
 
 def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_task: str | None) -> tuple[TaskSpec, ...]:
@@ -316,11 +331,19 @@ def _executor(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     return name, node
 
 
+def _flag(cfg: Mapping[str, Any], key: str) -> bool:
+    """``+append=true`` / ``+repair=true``: a boolean."""
+    value = cfg.get(key, False)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key}={value!r} is not valid; use +{key}=true or leave it out.")
+    return value
+
+
 def _refuse_unknown_keys(cfg: Mapping[str, Any]) -> None:
-    unknown = sorted(set(cfg) - KNOWN_KEYS - EXTRA_KEYS)
+    unknown = sorted(set(cfg) - KNOWN_KEYS)
     if unknown:
         name = unknown[0]
-        close = difflib.get_close_matches(name, sorted(KNOWN_KEYS | EXTRA_KEYS), n=1, cutoff=0.6)
+        close = difflib.get_close_matches(name, sorted(KNOWN_KEYS), n=1, cutoff=0.6)
         hint = f"did you mean {close[0]}={cfg[name]!r}? " if close else ""
         raise ConfigError(
             f"unknown setting {name!r}; {hint}A key added with +{name}=... is read by nothing, so it "
@@ -371,7 +394,8 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         image_cap=_int(cfg, "image_cap", 1), max_corrections=_int(cfg, "max_corrections", 0),
         episodes=_int(cfg, "episodes", 0 if cfg.get("repair") else 1),  # repair alone may record none
         step_limit=step_limit, demo_store=str(cfg.get("demo_store")), run_dir=str(cfg.get("run_dir", ".")),
-        video=video, extra={k: v for k, v in cfg.items() if k not in KNOWN_KEYS}, plan_rows=plan_rows,
+        video=video, window_method=cfg.get("window_method") or "uniform", append=_flag(cfg, "append"),
+        repair=_flag(cfg, "repair"), plan_rows=plan_rows,
         max_reused_segments=max_reused, budget=_budget(cfg.get("budget")), blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1), export=export, tracking=tracking,
         executor=executor, executor_options=executor_options,
@@ -381,9 +405,6 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
 #: ``model.*`` knobs that limit the run's provider traffic (``ratelimit.SharedRateLimit``).
 RATE_KNOBS = ("max_requests_per_minute", "max_tokens_per_minute")
 
-#: Top-level settings read outside this module (TRAIN window rule, `record +append=true`,
-#: `record +repair=true`).
-EXTRA_KEYS = frozenset({"window_method", "append", "repair"})
 
 
 __all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots", "UnknownPluginError"]
