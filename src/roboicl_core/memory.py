@@ -17,10 +17,12 @@ Built-ins:
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from .contracts import ImageBudgeted, MemorySelection, MemorySelector
+from .options import unknown_options
 from .types import Interaction
 
 
@@ -130,14 +132,16 @@ class AnchoredAppendSelector:
 
     name = "anchored_append"
 
-    def __init__(self, tail: int | None = None, images: int | None = None) -> None:
+    def __init__(self, tail: int | None = None) -> None:
         if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 1):
             raise ValueError(f"memory.tail={tail!r} is not valid; use a whole number >= 1 or null (= B)")
         self.tail = tail
-        self.images = images
+        self.images: int | None = None  # LIVE images a request has room for, once told (with_image_budget)
 
     def with_image_budget(self, images: int) -> AnchoredAppendSelector:
-        return AnchoredAppendSelector(self.tail, images=int(images))
+        budgeted = AnchoredAppendSelector(self.tail)
+        budgeted.images = int(images)
+        return budgeted
 
     def _length(self, slots: int) -> int:
         return max(1, int(self.tail if self.tail is not None else slots))
@@ -237,21 +241,19 @@ class NoMemorySelector:
 
 
 def _factory(cls: type) -> Callable[..., MemorySelector]:
+    """``cls`` as a registered factory: its options are its constructor's (``options.check_options``)."""
+
     def make(**options: Any) -> MemorySelector:
-        if cls is AnchoredAppendSelector:
-            unknown = sorted(set(options) - {"tail"})
-            if unknown:
-                raise TypeError(f"memory selector 'anchored_append' takes only the option tail, got {unknown}")
-            return cls(**options)
-        if options:
-            raise TypeError(
-                f"memory selector {cls.name!r} takes no options, got {sorted(options)}; remove "
-                f"them from roboicl_conf/memory/{cls.name}.yaml or the command line."
-            )
-        return cls()
+        unknown, listed = unknown_options(cls, options)
+        if unknown:
+            what = f"takes only the options {listed}" if listed != "none" else "takes no options"
+            raise TypeError(f"memory selector {cls.name!r} {what}, got {unknown}; remove them from "
+                            f"roboicl_conf/memory/{cls.name}.yaml or the command line.")
+        return cls(**options)
 
     make.__name__ = f"make_{cls.name}"
     make.__doc__ = cls.__doc__
+    make.__signature__ = inspect.signature(cls)  # type: ignore[attr-defined]
     return make
 
 

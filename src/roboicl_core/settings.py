@@ -15,6 +15,7 @@ from typing import Any
 from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
 from .horizon import resolve_horizon
+from .options import OptionError, check_options
 from .plugins import Registry, UnknownPluginError
 from .types import WINDOW_METHODS, TaskSpec
 
@@ -184,23 +185,34 @@ def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_ta
     return tuple(registry.task(emb_name, n) for n in task_names)
 
 
+def _checked(registry: Registry, kind: str, name: str, options: Mapping[str, Any], group: str | None = None,
+             given: tuple[str, ...] = ()) -> None:
+    """The plugin exists and its factory takes these options (``given``: those the core passes itself)."""
+    factory = registry.get(kind, name)
+    try:
+        check_options(group or kind, name, factory, {**options, **dict.fromkeys(given)})
+    except OptionError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _plugin_choices(cfg: Mapping[str, Any], registry: Registry) -> dict[str, Any]:
-    """The model, memory, gate and demonstration-source plugins and their options, each checked to exist."""
+    """The model, memory, gate and demonstration-source plugins and their options, each checked."""
     model_name, model_opts = _options(cfg.get("model"))
-    registry.get("model", model_name or "?")
     # Provider limits are the run's (shared by its worker processes), not a backend option.
     rate_limits = {k: model_opts.pop(k) for k in RATE_KNOBS if k in model_opts}
     for key, value in rate_limits.items():
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise ConfigError(f"model.{key}={value!r} is not valid; use null (no limit) or an integer >= 1.")
+    _checked(registry, "model", model_name or "?", model_opts)
     memory_name, memory_opts = _options(cfg.get("memory"))
-    registry.get("memory", memory_name or "?")
+    _checked(registry, "memory", memory_name or "?", memory_opts)
     gate_name, gate_opts = _options(cfg.get("gate"))
-    registry.get("gate", gate_name or "none")
+    _checked(registry, "gate", gate_name or "none", gate_opts)
     demos_name, demos_opts = _options(cfg.get("demos"))
     demos_name = demos_name or "store"
     if demos_name != "store":
-        registry.get("demo_source", demos_name)
+        _checked(registry, "demo_source", demos_name, demos_opts, group="demos",
+                 given=("spec", "task", "embodiment", "count"))
         if demos_opts.get("path") in (None, "", "???"):
             raise ConfigError(f"demos={demos_name} needs demos.path=<the dataset>; or use demos=store.")
     return {"model": model_name, "model_options": model_opts, "rate_limits": rate_limits, "memory": memory_name,
@@ -358,6 +370,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
     registry.get("embodiment", emb_name)
     tasks = _tasks(cfg, registry, emb_name, emb_opts.pop("default_task", None))
+    _checked(registry, "embodiment", emb_name, emb_opts)
     chosen = _plugin_choices(cfg, registry)
 
     shots = _int(cfg, "shots", 0)

@@ -7,18 +7,14 @@ so ``python -m roboicl_core plugins`` stays fast.
 
 from __future__ import annotations
 
-from typing import Any
-
 from roboicl_core import hookimpl
+from roboicl_core.options import lazy
 
 from .tasks import TASK_SPECS
 
-
-def make_franka(**config: Any) -> Any:
-    """``embodiment=franka``: build a ``FrankaEmbodiment`` (robosuite is imported here, lazily)."""
-    from .embodiment import FrankaEmbodiment
-
-    return FrankaEmbodiment(**config)
+#: ``embodiment=franka``: a ``FrankaEmbodiment`` (robosuite is imported on the first build); its
+#: options (``embodiment.width=...``) are the constructor's parameters.
+make_franka = lazy("roboicl_franka.embodiment:FrankaEmbodiment")
 
 
 @hookimpl

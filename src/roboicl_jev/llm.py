@@ -21,6 +21,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from roboicl_core.contracts import GateContext
+from roboicl_core.options import option_names
 from roboicl_core.types import GateJudgment, Usage
 from roboicl_litellm.backend import NO_KEY_PROVIDERS, load_litellm
 from roboicl_litellm.faults import ProviderConfigError, ProviderError, RetryPolicy, call_with_retries
@@ -110,9 +111,8 @@ class JevLLMGate:
     ) -> None:
         if unknown:
             raise GateConfigError(
-                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev_llm; known: model, "
-                "threshold, api_base, api_key_env, api_key, response_format, temperature, "
-                "max_output_tokens, timeout_s, max_attempts, prefilter, drop_params, extra_params."
+                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev_llm; known: "
+                f"{option_names(type(self))}."
             )
         if not model:
             raise GateConfigError(

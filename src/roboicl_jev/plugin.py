@@ -3,18 +3,10 @@
 from __future__ import annotations
 
 from roboicl_core import hookimpl
+from roboicl_core.options import lazy
 
-
-def make_jev_gate(**options):
-    from .rules import JevGate
-
-    return JevGate(**options)
-
-
-def make_jev_llm_gate(**options):
-    from .llm import JevLLMGate
-
-    return JevLLMGate(**options)
+make_jev_gate = lazy("roboicl_jev.rules:JevGate")
+make_jev_llm_gate = lazy("roboicl_jev.llm:JevLLMGate")
 
 
 @hookimpl

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 from roboicl_core.contracts import GateContext
+from roboicl_core.options import option_names
 from roboicl_core.types import GateJudgment
 
 from .facts import arm_facts
@@ -75,9 +76,8 @@ class JevGate:
     ) -> None:
         if unknown:
             raise GateConfigError(
-                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev; known: threshold, "
-                "max_position_error_m, max_orientation_error_rad, temperature, min_remaining_rows, "
-                "gripper_change."
+                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev; known: "
+                f"{option_names(type(self))}."
             )
         self.threshold = check_threshold(threshold)
         self.max_position_error_m = _positive("max_position_error_m", max_position_error_m)

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 from roboicl_core import hookimpl
+from roboicl_core.options import lazy
 
-
-def make_litellm_model(**config):
-    from .backend import LiteLLMModel
-
-    return LiteLLMModel(**config)
+make_litellm_model = lazy("roboicl_litellm.backend:LiteLLMModel")
 
 
 @hookimpl

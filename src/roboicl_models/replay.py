@@ -23,6 +23,7 @@ from typing import Any
 
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
+from roboicl_core.options import option_names
 from roboicl_core.types import ActCall, ModelReply, Usage
 
 _USAGE_FIELDS = {f.name for f in fields(Usage)}
@@ -65,8 +66,8 @@ class ReplayModel:
     def __init__(self, run_dir: str | None = None, strict_prefix: bool = True, **unknown: Any) -> None:
         if unknown:
             raise ReplayConfigError(
-                f"unknown model option(s) {', '.join(sorted(unknown))} for model=replay; known: run_dir, "
-                "strict_prefix."
+                f"unknown model option(s) {', '.join(sorted(unknown))} for model=replay; known: "
+                f"{option_names(type(self))}."
             )
         if not run_dir:
             raise ReplayConfigError(

@@ -27,6 +27,7 @@ import numpy as np
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.grammar import ToolResult
+from roboicl_core.options import option_names
 from roboicl_core.prompt_cache import PrefixCacheEstimate
 from roboicl_core.types import ActCall, ModelReply, Usage
 
@@ -50,7 +51,10 @@ class ScriptedModel:
 
     def __init__(self, noise_m: float = 0.0, drift_m: float = 0.0, latency_s: float = 0.0,
                  seed: int = 0, attentive: bool | None = None, noise_kind: str = "call",
-                 **_: object) -> None:
+                 **unknown: object) -> None:
+        if unknown:
+            raise ValueError(f"unknown model option(s) {', '.join(sorted(unknown))} for model=scripted; known: "
+                             f"{option_names(type(self))}.")
         if noise_m < 0 or drift_m < 0 or latency_s < 0:
             raise ValueError("model.noise_m, model.drift_m and model.latency_s must be >= 0")
         if noise_kind not in NOISE_KINDS:
