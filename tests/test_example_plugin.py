@@ -46,7 +46,7 @@ def test_both_entry_points_register_through_the_same_door(example):
     arm = info["example_arm"]
     assert not arm.builtin and arm.distribution == "roboicl-example-plugin" and arm.version == "0.1.0"
     assert arm.registers == {"embodiment": ["example_arm"], "task": ["example_arm/place_cube"]}
-    assert arm.hooks == ["roboicl_register_embodiments", "roboicl_register_tasks"]
+    assert arm.hooks == ["roboicl_register"]
 
 
 def test_plugin_config_selects_the_robot_and_its_default_task(example):

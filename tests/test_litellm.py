@@ -415,8 +415,8 @@ def test_plugin_registers_litellm_lazily():
     import subprocess
     import sys
 
-    code = ("import sys; import roboicl_litellm.plugin as p; got = {}; "
-            "p.roboicl_register_models(lambda n, f: got.update({n: f})); "
+    code = ("import sys, types; import roboicl_litellm.plugin as p; got = {}; "
+            "p.roboicl_register(types.SimpleNamespace(model=lambda n, f: got.update({n: f}))); "
             "print(sorted(got), 'litellm' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["['litellm']", "False"], out.stderr

@@ -21,7 +21,7 @@ def test_builtins_are_registered_through_the_entry_point_group():
     assert "none" in reg.names("gate")
     info = {p.name: p for p in plugins.manager().info()}
     assert info["core"].builtin and info["core"].distribution == "roboicl"
-    assert "roboicl_register_memory_selectors" in info["core"].hooks
+    assert "roboicl_register" in info["core"].hooks
 
 
 def test_every_hookspec_has_a_one_line_docstring():
@@ -129,3 +129,50 @@ def test_the_first_plugin_that_vetoes_decides(third_party):
     finally:
         plugins.reload()
     assert calls[-1] == "vetoes"  # pluggy calls later registrations first; the veto stops the chain
+
+
+def test_the_registrar_names_each_kind_and_the_earlier_hooks_still_work_with_a_warning():
+    import pluggy
+
+    from roboicl_core import hookimpl, hookspecs
+    from roboicl_core.plugins import Registrar, Registry, fill_registry
+    from roboicl_core.types import TaskSpec
+
+    class Selector:
+        name = "carried"
+
+    registry = Registry()
+    registrar = Registrar(registry, "mine")
+    registrar.memory(Selector)  # the object carries its name
+    registrar.gate("named", object)
+    with pytest.raises(TypeError, match=r"has no \.name; give it one, or register it as registrar\.model"):
+        registrar.model(object())
+    assert registry.names("memory") == ["carried"] and registry.get("gate", "named") is object
+
+    class OldStyle:
+        @hookimpl
+        def roboicl_register_memory_selectors(self, register):
+            register("old", Selector)
+
+        @hookimpl
+        def roboicl_register_tasks(self, register):
+            register(TaskSpec(name="t", embodiment="e", category="Open", instruction="do it", description="",
+                              stages=(), step_limit=10))
+
+    class NewStyle:
+        @hookimpl
+        def roboicl_register(self, registrar):
+            registrar.memory(Selector)
+
+    pm = pluggy.PluginManager("roboicl")
+    pm.add_hookspecs(hookspecs)
+    with pytest.warns(DeprecationWarning) as warned:
+        pm.register(OldStyle(), name="old")
+    assert sorted(str(w.message).split(";")[0] for w in warned) == [
+        "roboicl_register_memory_selectors(register) is deprecated", "roboicl_register_tasks(register) is deprecated"]
+    pm.register(NewStyle(), name="new")
+    both = Registry()
+    fill_registry(pm, both)
+    assert both.get("memory", "old") is Selector and both.get("memory", "carried") is Selector
+    assert both.task("e", "t").step_limit == 10
+    assert {r.plugin for r in both.entries["memory"].values()} == {"old", "new"}

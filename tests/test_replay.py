@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import icl_helpers as h
 import pytest
@@ -12,7 +13,7 @@ from roboicl_core.contracts import EpisodeInfo
 from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import RequestBuilder
 from roboicl_core.types import ModelReply, Usage
-from roboicl_models.replay import ReplayConfigError, ReplayError, ReplayModel, roboicl_register_models
+from roboicl_models.replay import ReplayConfigError, ReplayError, ReplayModel, roboicl_register
 
 KEY = "put_bottles-L0-K0-S0"
 
@@ -135,7 +136,7 @@ def test_bad_config_fails_at_construction(kw, needle):
 
 def test_replay_registers_under_its_name():
     got = {}
-    roboicl_register_models(lambda n, f: got.update({n: f}))
+    roboicl_register(SimpleNamespace(model=lambda cls: got.update({cls.name: cls})))
     assert got == {"replay": ReplayModel}
 
 

@@ -32,15 +32,11 @@ def make_toy_arm(**options: Any) -> Any:
 
 
 @hookimpl
-def roboicl_register_embodiments(register):
-    register("toy_arm", make_toy_arm)
-
-
-@hookimpl
-def roboicl_register_tasks(register):
+def roboicl_register(registrar):
     from toy_arm import REACH_TASK
 
-    register(REACH_TASK)
+    registrar.embodiment("toy_arm", make_toy_arm)
+    registrar.task(REACH_TASK)
 
 
 @hookimpl

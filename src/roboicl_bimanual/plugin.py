@@ -17,11 +17,7 @@ make_bimanual = lazy("roboicl_bimanual.embodiment:BimanualEmbodiment")
 
 
 @hookimpl
-def roboicl_register_embodiments(register):
-    register("bimanual", make_bimanual)
-
-
-@hookimpl
-def roboicl_register_tasks(register):
+def roboicl_register(registrar):
+    registrar.embodiment("bimanual", make_bimanual)
     for task in TASKS:
-        register(task)
+        registrar.task(task)

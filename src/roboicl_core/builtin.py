@@ -9,23 +9,11 @@ from .hookspecs import hookimpl
 
 
 @hookimpl
-def roboicl_register_memory_selectors(register):
-    from . import memory
+def roboicl_register(registrar):
+    from . import demo_store, gates, memory
 
     for name, factory in memory.SELECTORS.items():
-        register(name, factory)
-
-
-@hookimpl
-def roboicl_register_demo_sources(register):
-    from . import demo_store
-
+        registrar.memory(name, factory)
     for name, factory in demo_store.SOURCES.items():
-        register(name, factory)
-
-
-@hookimpl
-def roboicl_register_gates(register):
-    from . import gates
-
-    register("none", gates.NoGate)
+        registrar.demo_source(name, factory)
+    registrar.gate("none", gates.NoGate)

@@ -189,6 +189,21 @@ class RunContext(_ReadAsMapping):
     summary: Mapping[str, Any]
 
 
+class Registrar(Protocol):
+    """What ``roboicl_register(registrar)`` receives: one method per kind a plugin contributes.
+
+    Each takes ``(name, factory)`` or, when the object carries its name (``obj.name``), ``(obj)``;
+    ``task`` takes a ``TaskSpec``. ``roboicl_core.plugins.Registrar`` implements it.
+    """
+
+    def embodiment(self, *args: Any) -> None: ...
+    def task(self, spec: TaskSpec) -> None: ...
+    def model(self, *args: Any) -> None: ...
+    def memory(self, *args: Any) -> None: ...
+    def gate(self, *args: Any) -> None: ...
+    def demo_source(self, *args: Any) -> None: ...
+
+
 @runtime_checkable
 class ImageBudgeted(Protocol):
     """A selector that shapes its selection to the LIVE images a request has room for."""

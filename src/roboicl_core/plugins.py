@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib.metadata as importlib_metadata
 import os
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -89,6 +88,57 @@ class Registry:
         return tasks[name]
 
 
+class Registrar:
+    """What ``roboicl_register(registrar)`` receives: one method per kind a plugin can contribute.
+
+    ``registrar.memory("gripper_events", GripperEventMemory)`` or, when the object carries its name,
+    ``registrar.memory(GripperEventMemory)``; tasks are ``TaskSpec`` records and carry theirs
+    (``registrar.task(spec)``, keyed by ``embodiment/name``).
+    """
+
+    def __init__(self, registry: Registry, plugin: str) -> None:
+        self._registry, self._plugin = registry, plugin
+
+    def _add(self, kind: str, args: tuple[Any, ...]) -> None:
+        if len(args) == 1:
+            (obj,) = args
+            name = getattr(obj, "name", None)
+            if not isinstance(name, str) or not name:
+                raise TypeError(f"registrar.{kind}({obj!r}): the object has no .name; give it one, or "
+                                f"register it as registrar.{kind}('<name>', obj)")
+        elif len(args) == 2:
+            name, obj = args
+        else:
+            raise TypeError(f"registrar.{kind} takes (obj) or (name, obj), got {len(args)} arguments")
+        self._registry.add(kind, str(name), obj, self._plugin)
+
+    def embodiment(self, *args: Any) -> None:
+        """An embodiment factory: ``factory(**embodiment options) -> Embodiment``."""
+        self._add("embodiment", args)
+
+    def task(self, spec: TaskSpec) -> None:
+        """A task: a ``roboicl_core.types.TaskSpec`` naming its embodiment."""
+        if not isinstance(spec, TaskSpec):
+            raise TypeError(f"registrar.task expects a TaskSpec, got {type(spec).__name__}")
+        self._registry.add("task", f"{spec.embodiment}/{spec.name}", spec, self._plugin)
+
+    def model(self, *args: Any) -> None:
+        """A model backend factory: ``factory(**model options) -> ModelBackend``."""
+        self._add("model", args)
+
+    def memory(self, *args: Any) -> None:
+        """A memory selector factory: ``factory(**memory options) -> MemorySelector``."""
+        self._add("memory", args)
+
+    def gate(self, *args: Any) -> None:
+        """An action-reuse gate factory: ``factory(**gate options) -> Gate``."""
+        self._add("gate", args)
+
+    def demo_source(self, *args: Any) -> None:
+        """A demonstration source factory: ``factory(spec=, task=, embodiment=, count=, **options)``."""
+        self._add("demo_source", args)
+
+
 @dataclass
 class PluginInfo:
     name: str
@@ -143,32 +193,7 @@ class _Manager:
             self.dists[ep.name] = (dist, version, builtin)
 
     def _fill_registry(self) -> None:
-        kinds = {
-            "roboicl_register_embodiments": "embodiment",
-            "roboicl_register_tasks": "task",
-            "roboicl_register_models": "model",
-            "roboicl_register_memory_selectors": "memory",
-            "roboicl_register_gates": "gate",
-            "roboicl_register_demo_sources": "demo_source",
-        }
-        for hook_name, kind in kinds.items():
-            caller = getattr(self.pm.hook, hook_name)
-            for impl in caller.get_hookimpls():
-                plugin_name = self.pm.get_name(impl.plugin) or "?"
-                impl.function(register=self._registrar(kind, plugin_name))
-
-    def _registrar(self, kind: str, plugin_name: str) -> Callable[..., None]:
-        def register(*args: Any) -> None:
-            if kind == "task":
-                (task,) = args
-                if not isinstance(task, TaskSpec):
-                    raise TypeError(f"register(task) expects a TaskSpec, got {type(task).__name__}")
-                self.registry.add("task", f"{task.embodiment}/{task.name}", task, plugin_name)
-                return
-            name, obj = args
-            self.registry.add(kind, name, obj, plugin_name)
-
-        return register
+        fill_registry(self.pm, self.registry)
 
     def info(self) -> list[PluginInfo]:
         out = []
@@ -182,6 +207,30 @@ class _Manager:
             dist, version, builtin = self.dists.get(name, ("?", "?", False))
             out.append(PluginInfo(name, version, dist, hooks, registers, builtin))
         return sorted(out, key=lambda p: (not p.builtin, p.name))
+
+
+#: Hooks of the earlier API, one per kind, and the registrar method each now calls.
+LEGACY_HOOKS = {
+    "roboicl_register_embodiments": "embodiment",
+    "roboicl_register_tasks": "task",
+    "roboicl_register_models": "model",
+    "roboicl_register_memory_selectors": "memory",
+    "roboicl_register_gates": "gate",
+    "roboicl_register_demo_sources": "demo_source",
+}
+
+
+def fill_registry(pm: pluggy.PluginManager, registry: Registry) -> None:
+    """Call every registration hook of ``pm``'s plugins into ``registry``.
+
+    ``roboicl_register(registrar)`` first, then the per-kind hooks of the earlier API, each given the
+    matching ``Registrar`` method as its ``register`` (pluggy warned when such a plugin was registered).
+    """
+    for impl in pm.hook.roboicl_register.get_hookimpls():
+        impl.function(registrar=Registrar(registry, pm.get_name(impl.plugin) or "?"))
+    for hook_name, method in LEGACY_HOOKS.items():
+        for impl in getattr(pm.hook, hook_name).get_hookimpls():
+            impl.function(register=getattr(Registrar(registry, pm.get_name(impl.plugin) or "?"), method))
 
 
 def _misspelled_hooks(plugin: Any) -> list[str]:

@@ -18,11 +18,7 @@ make_franka = lazy("roboicl_franka.embodiment:FrankaEmbodiment")
 
 
 @hookimpl
-def roboicl_register_embodiments(register):
-    register("franka", make_franka)
-
-
-@hookimpl
-def roboicl_register_tasks(register):
+def roboicl_register(registrar):
+    registrar.embodiment("franka", make_franka)
     for spec in TASK_SPECS:
-        register(spec)
+        registrar.task(spec)

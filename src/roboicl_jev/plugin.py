@@ -10,6 +10,6 @@ make_jev_llm_gate = lazy("roboicl_jev.llm:JevLLMGate")
 
 
 @hookimpl
-def roboicl_register_gates(register):
-    register("jev", make_jev_gate)
-    register("jev_llm", make_jev_llm_gate)
+def roboicl_register(registrar):
+    registrar.gate("jev", make_jev_gate)
+    registrar.gate("jev_llm", make_jev_llm_gate)

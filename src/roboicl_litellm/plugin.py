@@ -9,5 +9,5 @@ make_litellm_model = lazy("roboicl_litellm.backend:LiteLLMModel")
 
 
 @hookimpl
-def roboicl_register_models(register):
-    register("litellm", make_litellm_model)
+def roboicl_register(registrar):
+    registrar.model("litellm", make_litellm_model)

@@ -141,5 +141,5 @@ class ReplayModel:
 
 
 @hookimpl
-def roboicl_register_models(register):
-    register("replay", ReplayModel)
+def roboicl_register(registrar):
+    registrar.model(ReplayModel)  # ReplayModel.name == "replay"

@@ -212,5 +212,5 @@ class ScriptedModel:
 
 
 @hookimpl
-def roboicl_register_models(register):
-    register("scripted", ScriptedModel)
+def roboicl_register(registrar):
+    registrar.model(ScriptedModel)  # ScriptedModel.name == "scripted"

@@ -30,8 +30,12 @@ def arm():
 def test_hooks_register_the_robot_and_its_task():
     embodiments: dict = {}
     tasks: list[TaskSpec] = []
-    arm_plugin.roboicl_register_embodiments(register=embodiments.__setitem__)
-    arm_plugin.roboicl_register_tasks(register=tasks.append)
+
+    class Registrar:  # what roboicl_register(registrar) receives, reduced to the two kinds used here
+        embodiment = embodiments.__setitem__
+        task = tasks.append
+
+    arm_plugin.roboicl_register(registrar=Registrar)
     assert list(embodiments) == ["example_arm"]
     assert [(t.embodiment, t.name) for t in tasks] == [("example_arm", "place_cube")]
 

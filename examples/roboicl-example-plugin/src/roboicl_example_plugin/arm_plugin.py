@@ -39,11 +39,7 @@ def make_example_arm(**config: Any) -> Any:
 
 
 @hookimpl
-def roboicl_register_embodiments(register):
-    register(EMBODIMENT, make_example_arm)
-
-
-@hookimpl
-def roboicl_register_tasks(register):
+def roboicl_register(registrar):
+    registrar.embodiment(EMBODIMENT, make_example_arm)
     for task in TASKS:
-        register(task)
+        registrar.task(task)

@@ -39,8 +39,8 @@ class GripperEventMemory:
 
 
 @hookimpl
-def roboicl_register_memory_selectors(register):
-    register("gripper_events", GripperEventMemory)
+def roboicl_register(registrar):
+    registrar.memory(GripperEventMemory)  # GripperEventMemory.name == "gripper_events"
 
 
 @hookimpl
