@@ -1,8 +1,11 @@
 """Two evaluation jobs on two cores (joblib launcher) vs the same two jobs sequentially.
 
-    python benchmarks/bench_parallel.py
+    python benchmarks/bench_parallel.py [--layouts 2]
 
-Prints both wall times and their ratio, measured in one run on this machine.
+Prints both wall times and their ratio, measured in one run on this machine. Each job is franka lift
+with ``--layouts`` episodes; a job's fixed cost (interpreter, imports, Hydra, the first robosuite build
+with its EGL context, the reports) is paid once per worker, so the ratio grows with the episodes a job
+runs (``--layouts 8`` is closer to an ablation's jobs).
 """
 
 from __future__ import annotations
@@ -14,21 +17,27 @@ import tempfile
 import time
 
 
-def run(sweep: str, *launcher: str) -> float:
+def run(sweep: str, layouts: int, *launcher: str) -> float:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
            "LITELLM_LOCAL_MODEL_COST_MAP": "True"}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "roboicl_core", "-m", *launcher, "memory=anchored,first_recent",
-                    "layouts=2", "video=false", f"hydra.sweep.dir={sweep}"], check=True, env=env,
+                    f"layouts={layouts}", "video=false", f"hydra.sweep.dir={sweep}"], check=True, env=env,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
 
 
 def main() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--layouts", type=int, default=2, help="episodes per job")
+    args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["ROBOICL_DEMO_STORE"] = os.path.join(tmp, "demos")
-        sequential = run(os.path.join(tmp, "seq"))
-        parallel = run(os.path.join(tmp, "par"), "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+        sequential = run(os.path.join(tmp, "seq"), args.layouts)
+        parallel = run(os.path.join(tmp, "par"), args.layouts, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    print(f"2 jobs of {args.layouts} episodes each")
     print(f"2 jobs sequential (basic launcher): {sequential:.1f} s")
     print(f"2 jobs on 2 cores (joblib n_jobs=2): {parallel:.1f} s")
     print(f"speed-up sequential / parallel: {sequential / parallel:.2f}x (cores: {os.cpu_count()})")
