@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = sorted(str(p.relative_to(REPO)) for p in (REPO / "src").glob("roboicl_*") if p.name != "roboicl_conf")
+PACKAGES = sorted(str(p.parent.relative_to(REPO)) for p in (REPO / "src").glob("roboicl_*/**/__init__.py")
+                  if "roboicl_conf" not in p.parts)
 
 
 def _cycles(package: Path) -> set[tuple[str, ...]]:
