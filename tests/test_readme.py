@@ -52,3 +52,13 @@ def test_every_task_is_listed_with_its_category_and_step_limit():
         for task in registry.tasks_for(embodiment):
             row = f"| `{embodiment}` | `{task.name}` | {task.category} | {task.step_limit} |"
             assert row in table, f"README's task table lacks or misstates {embodiment}/{task.name}: {row}"
+
+
+def test_nothing_points_at_documents_outside_the_repository():
+    """The design and reference notes the project was built from are not in a clone or a wheel."""
+    outside = ("../shared", "REFERENCE_SPEC", "STACK_FACTS", "DESIGN.md", "ANCHORS.md", "STYLE.md")
+    for path in [REPO / "README.md", *(REPO / "docs").glob("*.md"), *(REPO / "src").rglob("*.py"),
+                 *(REPO / "src").rglob("*.yaml"), *(REPO / "examples").rglob("*.md")]:
+        text = path.read_text(encoding="utf-8")
+        found = [name for name in outside if name in text]
+        assert not found, f"{path.relative_to(REPO)} points at {found}, which no clone contains"

@@ -476,7 +476,7 @@ def _synthetic_receipt(
 
 
 def _target_rows(traj: Trajectory, spec: EmbodimentSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Rows rebuilt from recorded absolute targets (REFERENCE_SPEC §4.1, §9 item 19).
+    """Rows rebuilt from recorded absolute targets (as the reference harness rebuilds them).
 
     ``first[f]`` moves from the observed pose at ``f`` to target ``f`` (a window's first row);
     ``chain[f]`` moves from target ``f-1`` to target ``f`` (every later row). Accumulating a

@@ -3,7 +3,7 @@
 Every demonstration (TRAIN) or rollout (LIVE) interaction is read by the model as
 ``observation → act call → receipt → result observation``; omitted history is an explicit
 ``<TRAJECTORY_GAP>`` record. This module turns each record into text/image parts with the exact
-serialisation of REFERENCE_SPEC §2.3 (state JSON and receipts with Python's default separators,
+serialisation of the reference harness (state JSON and receipts with Python's default separators,
 gaps, calibration and act arguments compact). It decides nothing about which records are shown:
 that is ``memory`` (LIVE) and ``demos`` (TRAIN); ordering and cache marks are ``requests``.
 """
@@ -327,7 +327,7 @@ def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> di
 
 
 def ledger_sha256(entries: Sequence[Mapping[str, Any]]) -> str:
-    """SHA-256 of ``json.dumps([{"step": k, "command": cmd}, ...], sort_keys=True)`` (REFERENCE_SPEC §4.3)."""
+    """SHA-256 of ``json.dumps([{"step": k, "command": cmd}, ...], sort_keys=True)`` (the reference harness's ledger hash)."""
     return hashlib.sha256(json.dumps(list(entries), sort_keys=True).encode("utf-8")).hexdigest()
 
 

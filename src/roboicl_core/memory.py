@@ -3,7 +3,7 @@
 A selector is a pure function of the committed interactions, the current step, the step limit T
 and the slot count B. It returns the indices shown in full and the subset that stays fixed for
 the rest of the episode (the request builder may cache-mark those). Everything not shown is
-folded by the builder into merged ``<TRAJECTORY_GAP>`` records (REFERENCE_SPEC §3.1).
+folded by the builder into merged ``<TRAJECTORY_GAP>`` records (the reference harness's gap format).
 
 Built-ins:
 

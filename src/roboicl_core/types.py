@@ -313,7 +313,7 @@ class IKResult:
 class ExecutionReceipt:
     """The result of executing (a prefix of) one action chunk, in the grammar's field order.
 
-    ``to_json()`` gives the LIVE receipt the model reads (REFERENCE_SPEC §2.3); TRAIN receipts
+    ``to_json()`` gives the LIVE receipt the model reads (the reference harness's receipt format); TRAIN receipts
     set ``source="TRAIN"`` and carry ``result_state``.
     """
 

@@ -1,6 +1,6 @@
 """Building robosuite 1.5.2 scenes for RoboICL: quiet import, fast renders, a placed camera, safe teardown.
 
-Facts this module is built around (measured; see the project's STACK_FACTS §C):
+Facts this module is built around (measured on this stack: robosuite 1.5.2, mujoco 3.3.7):
 
 * robosuite logs five warnings on import and more on every ``make``; they are routed to our debug log.
 * ``use_camera_obs=False`` + on-demand ``sim.render`` at decision points; MSAA off through the model

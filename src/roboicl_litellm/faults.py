@@ -3,7 +3,7 @@
 Classification is by duck typing on what litellm raises (its exceptions subclass the ``openai``
 ones and carry ``status_code`` and the response headers), so this module imports neither.
 
-Policy (REFERENCE_SPEC §6): rate limits, 408/409, 5xx, timeouts, dropped connections and bodies that
+Policy (the reference harness's retry rules): rate limits, 408/409, 5xx, timeouts, dropped connections and bodies that
 do not parse are transient and retried, waiting ``Retry-After`` (capped at 60 s) when the provider
 sends one, else ``min(2^(n-1), 8)`` s after the n-th failed attempt. Bad requests, authentication,
 content-policy refusals, an exhausted quota and unknown models are deterministic: sending the same
