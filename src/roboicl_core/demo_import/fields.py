@@ -1,0 +1,362 @@
+"""Shared by the importers: field selectors, pose and gripper conversions, and arrays -> Trajectory."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..demos import Trajectory
+from ..geometry import pose_delta, quat_from_rotvec, quat_mul, quat_normalize, quat_to_mat
+from ..images import encode_jpeg
+from ..types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState
+
+log = logging.getLogger("roboicl")
+#: (camera, frame size) pairs already warned about being resized (once per process).
+_RESIZE_WARNED: set[tuple[str, tuple[int, ...]]] = set()
+
+ORIENTATION_FORMATS = ("quat_wxyz", "quat_xyzw", "rotvec", "euler_xyz")
+TARGET_MODES = ("auto", "absolute", "next_observation")
+LEROBOT_VERSIONS = ("v2.0", "v2.1", "v3.0")
+
+
+class DemoImportError(ValueError):
+    """A dataset cannot be imported as configured (missing key, unknown layout, bad shape)."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Field selectors and conversions
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ArmFields:
+    """Where one arm's data lives in a dataset.
+
+    Each field is a selector: a key (an HDF5 path for robomimic, a feature name for LeRobot),
+    optionally followed by ``[i]`` or ``[a:b]`` to take columns. ``target_position`` ``None``
+    means "the next observed EE pose is the target".
+    """
+
+    ee_position: str
+    ee_orientation: str
+    joints: str
+    orientation_format: str = "quat_wxyz"
+    target_position: str | None = None
+    target_orientation: str | None = None
+    target_orientation_format: str = "rotvec"
+    base_position: str | None = None
+    """Position of the frame the absolute targets are given in (``None``: the world frame)."""
+    base_orientation: str | None = None
+    base_orientation_format: str = "quat_wxyz"
+    gripper: str | None = None
+    """The gripper command column (``None``: the gripper holds ``initial_gripper``)."""
+    gripper_open: float = 1.0
+    """The dataset's value for a fully open gripper command."""
+    gripper_closed: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("orientation_format", "target_orientation_format", "base_orientation_format"):
+            if getattr(self, name) not in ORIENTATION_FORMATS:
+                raise DemoImportError(
+                    f"{name}={getattr(self, name)!r} is not known; use one of "
+                    f"{', '.join(ORIENTATION_FORMATS)}."
+                )
+        if (self.target_position is None) != (self.target_orientation is None):
+            raise DemoImportError(
+                "set both target_position and target_orientation (absolute targets) or neither "
+                "(the next observed EE pose is the target)."
+            )
+        if (self.base_position is None) != (self.base_orientation is None):
+            raise DemoImportError(
+                "set both base_position and base_orientation, or neither (world-frame targets)."
+            )
+        if self.gripper_open == self.gripper_closed:
+            raise DemoImportError(
+                f"gripper_open and gripper_closed are both {self.gripper_open}; they must differ."
+            )
+
+
+def _arm_fields(value: ArmFields | Mapping[str, Any], default: ArmFields | None, arm: str) -> ArmFields:
+    if isinstance(value, ArmFields):
+        return value
+    names = {f.name for f in fields(ArmFields)}
+    unknown = sorted(set(value) - names)
+    if unknown:
+        raise DemoImportError(f"arm {arm!r}: unknown field(s) {unknown}; ArmFields has {sorted(names)}.")
+    if default is not None:
+        return replace(default, **dict(value))
+    try:
+        return ArmFields(**dict(value))
+    except TypeError:
+        raise DemoImportError(
+            f"arm {arm!r} needs at least ee_position, ee_orientation and joints selectors, got {dict(value)}."
+        ) from None
+
+
+_SELECTOR = re.compile(r"^(?P<key>.+?)(?:\[(?P<a>-?\d*)(?P<colon>:)?(?P<b>-?\d*)\])?$")
+
+
+def parse_selector(text: str) -> tuple[str, slice | int | None]:
+    """``"action[0:3]"`` -> ``("action", slice(0, 3))``; ``"action[6]"`` -> ``("action", 6)``."""
+    m = _SELECTOR.match(text.strip())
+    if m is None or not m.group("key"):
+        raise DemoImportError(f"selector {text!r} is not 'key', 'key[i]' or 'key[a:b]'.")
+    a, b = m.group("a"), m.group("b")
+    if m.group("colon"):
+        return m.group("key"), slice(int(a) if a else None, int(b) if b else None)
+    if a:
+        return m.group("key"), int(a)
+    if text.strip().endswith("]"):
+        raise DemoImportError(f"selector {text!r} has an empty index.")
+    return m.group("key"), None
+
+
+def _columns(values: np.ndarray, index: slice | int | None, selector: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    arr = arr.reshape(len(arr), -1)
+    if index is None:
+        return arr
+    try:
+        out = arr[:, index]
+    except IndexError:
+        raise DemoImportError(f"selector {selector!r}: the data has only {arr.shape[1]} columns.") from None
+    out = out.reshape(len(arr), -1)
+    if out.shape[1] == 0:
+        raise DemoImportError(f"selector {selector!r} selects no columns of {arr.shape[1]}.")
+    return out
+
+
+def _euler_xyz_quat(angles: np.ndarray) -> np.ndarray:
+    """Extrinsic roll-pitch-yaw (``R = Rz(yaw) Ry(pitch) Rx(roll)``) as ``[w, x, y, z]``."""
+    r, p, y = (float(v) for v in angles)
+    qx = np.array([math.cos(r / 2), math.sin(r / 2), 0.0, 0.0])
+    qy = np.array([math.cos(p / 2), 0.0, math.sin(p / 2), 0.0])
+    qz = np.array([math.cos(y / 2), 0.0, 0.0, math.sin(y / 2)])
+    return quat_mul(qz, quat_mul(qy, qx))
+
+
+def orientation_to_quat(values: np.ndarray, fmt: str) -> np.ndarray:
+    """``(N, k)`` orientations in ``fmt`` as unit quaternions ``(N, 4)`` ``[w, x, y, z]``."""
+    arr = np.asarray(values, dtype=float).reshape(len(values), -1)
+    width = {"quat_wxyz": 4, "quat_xyzw": 4, "rotvec": 3, "euler_xyz": 3}[fmt]
+    if arr.shape[1] != width:
+        raise DemoImportError(
+            f"orientation format {fmt!r} needs {width} columns, the data has {arr.shape[1]}."
+        )
+    if fmt == "quat_wxyz":
+        quats = arr
+    elif fmt == "quat_xyzw":
+        quats = arr[:, [3, 0, 1, 2]]
+    elif fmt == "rotvec":
+        quats = np.array([quat_from_rotvec(r) for r in arr]).reshape(-1, 4)
+    else:
+        quats = np.array([_euler_xyz_quat(r) for r in arr]).reshape(-1, 4)
+    try:
+        return np.array([quat_normalize(q) for q in quats]).reshape(-1, 4)
+    except ValueError as exc:
+        raise DemoImportError(f"an orientation in {fmt!r} is zero or not finite: {exc}") from None
+
+
+def _to_world(poses: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Poses given in a base frame (``base`` = the base's world pose per row) in the world frame."""
+    out = np.empty_like(poses)
+    for i, (p, b) in enumerate(zip(poses, base)):
+        out[i, :3] = b[:3] + quat_to_mat(b[3:]) @ p[:3]
+        out[i, 3:] = quat_normalize(quat_mul(b[3:], p[3:]))
+    return out
+
+
+def gripper_targets(values: np.ndarray, open_value: float, closed_value: float) -> np.ndarray:
+    """Dataset gripper commands as normalised openings: 1 at ``open_value``, 0 at ``closed_value``."""
+    v = np.asarray(values, dtype=float).reshape(-1)
+    return np.clip((v - closed_value) / (open_value - closed_value), 0.0, 1.0)
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fit_frame(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The frame at the spec's camera size (datasets are often rendered larger than we request)."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise DemoImportError(f"camera frames must be HxWx3 RGB, got shape {rgb.shape}.")
+    if rgb.shape[:2] == (height, width):
+        return rgb
+    import cv2
+
+    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+
+
+# --------------------------------------------------------------------------------------------------
+# Arrays -> Trajectory
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ArmSeries:
+    """One arm's arrays as read from a dataset: N observations and at least N-1 command rows."""
+
+    ee_pose: np.ndarray
+    """``(N, 7)`` observed EE poses, world frame, ``[x, y, z, qw, qx, qy, qz]``."""
+    joints: np.ndarray
+    targets: np.ndarray | None
+    """``(>= N-1, 7)`` absolute world-frame targets, or ``None`` (the next observed pose)."""
+    grippers: np.ndarray | None
+    """``(>= N-1,)`` normalised gripper targets, or ``None`` (held at the initial value)."""
+
+
+def build_trajectory(
+    spec: EmbodimentSpec,
+    arms: Mapping[str, ArmSeries],
+    frames: Mapping[str, Sequence[np.ndarray]],
+    *,
+    source_id: str,
+    task: str,
+    embodiment: str | None = None,
+    initial_gripper: float = 1.0,
+    calibration: Mapping[str, CameraCalibration] | None = None,
+    layout: int = 0,
+    seed: int = 0,
+    success: bool = True,
+    meta: dict[str, Any] | None = None,
+) -> Trajectory:
+    """Observed poses and absolute targets as a ``Trajectory`` of world-frame increments.
+
+    ``frames[camera]`` holds N RGB arrays per camera of ``spec``; they are resized to the spec's
+    camera size when they differ, then JPEG-encoded like every recorded frame.
+    """
+    where = f"demonstration {source_id[:16]}…"
+    n = None
+    for arm in spec.arms:
+        if arm.name not in arms:
+            raise DemoImportError(f"{where}: no data for arm {arm.name!r}; map it in `arms`.")
+        series = arms[arm.name]
+        if n is None:
+            n = len(series.ee_pose)
+        if len(series.ee_pose) != n or len(series.joints) != n:
+            raise DemoImportError(
+                f"{where}: arm {arm.name!r} has {len(series.ee_pose)} poses and {len(series.joints)} "
+                f"joint rows for {n} observations."
+            )
+        if series.joints.shape[1] != arm.dof:
+            raise DemoImportError(
+                f"{where}: arm {arm.name!r} has {series.joints.shape[1]} joint columns but "
+                f"{spec.name!r} names {arm.dof} joints ({', '.join(arm.joint_names)}); fix its "
+                f"`joints` selector."
+            )
+        for what, arr in (("targets", series.targets), ("gripper commands", series.grippers)):
+            if arr is not None and len(arr) < n - 1:
+                raise DemoImportError(f"{where}: arm {arm.name!r} has {len(arr)} {what} for {n - 1} steps.")
+    assert n is not None
+    if n < 2:
+        raise DemoImportError(f"{where} has {n} observation(s); a demonstration needs at least 2.")
+
+    rows = np.zeros((n - 1, spec.action_dim))
+    targets: list[dict[str, ArmCommand]] = [{} for _ in range(n - 1)]
+    grip: dict[str, np.ndarray] = {}
+    for a, arm in enumerate(spec.arms):
+        series = arms[arm.name]
+        poses = np.asarray(series.ee_pose, dtype=float)
+        goal = poses[1:] if series.targets is None else np.asarray(series.targets, dtype=float)[: n - 1]
+        g = (
+            np.full(n - 1, float(initial_gripper))
+            if series.grippers is None
+            else np.asarray(series.grippers, dtype=float).reshape(-1)[: n - 1]
+        )
+        grip[arm.name] = g
+        col = spec.arm_slice(a).start
+        for f in range(n - 1):
+            rows[f, col : col + 6] = pose_delta(poses[f], goal[f])
+            rows[f, col + 6] = g[f]
+            targets[f][arm.name] = ArmCommand(np.r_[goal[f, :3], quat_normalize(goal[f, 3:])], float(g[f]))
+
+    states = []
+    for f in range(n):
+        states.append(
+            RobotState(
+                {
+                    arm.name: ArmState(
+                        joints=np.asarray(arms[arm.name].joints[f], dtype=float),
+                        # The state's gripper is the previous command, as live embodiments report it.
+                        gripper=float(initial_gripper if f == 0 else grip[arm.name][f - 1]),
+                        ee_pose=np.asarray(arms[arm.name].ee_pose[f], dtype=float),
+                    )
+                    for arm in spec.arms
+                }
+            )
+        )
+
+    jpegs: dict[str, list[bytes]] = {}
+    for cam in spec.cameras:
+        seq = frames.get(cam.name)
+        if seq is None or len(seq) != n:
+            raise DemoImportError(
+                f"{where}: camera {cam.name!r} has {0 if seq is None else len(seq)} frames for {n} "
+                f"observations; map it in `cameras`."
+            )
+        shape = tuple(np.shape(seq[0])[:2]) if n else (cam.height, cam.width)
+        if shape != (cam.height, cam.width) and (cam.name, shape) not in _RESIZE_WARNED:
+            _RESIZE_WARNED.add((cam.name, shape))
+            log.warning("%s: camera %r frames are %dx%d; resized to the embodiment's %dx%d", where, cam.name,
+                        shape[1], shape[0], cam.width, cam.height)
+        jpegs[cam.name] = [encode_jpeg(_fit_frame(img, cam.width, cam.height)) for img in seq]
+
+    traj = Trajectory(
+        source_id=source_id,
+        task=task,
+        embodiment=embodiment or spec.name,
+        states=states,
+        actions=rows,
+        targets=targets,
+        frames=jpegs,
+        calibration=dict(calibration or {}),
+        layout=int(layout),
+        seed=int(seed),
+        success=bool(success),
+        meta=dict(meta or {}),
+    )
+    traj.check(spec)
+    return traj
+
+
+def _read_arm(fields_: ArmFields, read: Callable[[str], np.ndarray], n: int, rows: int,
+              where: str) -> ArmSeries:
+    """One arm's series through ``read(selector) -> (len, k) array`` (observations: ``n`` long)."""
+
+    def pose(position: str, orientation: str, fmt: str, length: int) -> np.ndarray:
+        pos = read(position)[:length]
+        if pos.shape[1] != 3:
+            raise DemoImportError(f"{where}: {position!r} has {pos.shape[1]} columns, a position needs 3.")
+        return np.hstack([pos, orientation_to_quat(read(orientation)[:length], fmt)])
+
+    ee = pose(fields_.ee_position, fields_.ee_orientation, fields_.orientation_format, n)
+    joints = read(fields_.joints)[:n]
+    targets = None
+    if fields_.target_position is not None:
+        assert fields_.target_orientation is not None
+        targets = pose(fields_.target_position, fields_.target_orientation,
+                       fields_.target_orientation_format, rows)
+        if fields_.base_position is not None:
+            assert fields_.base_orientation is not None
+            base = pose(fields_.base_position, fields_.base_orientation, fields_.base_orientation_format, rows)
+            targets = _to_world(targets, base)
+    grippers = None
+    if fields_.gripper is not None:
+        raw = read(fields_.gripper)
+        if raw.shape[1] != 1:
+            raise DemoImportError(f"{where}: gripper selector {fields_.gripper!r} must select one column.")
+        grippers = gripper_targets(raw[:rows], fields_.gripper_open, fields_.gripper_closed)
+    return ArmSeries(ee, joints, targets, grippers)
