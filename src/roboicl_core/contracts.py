@@ -205,6 +205,29 @@ class Registrar(Protocol):
 
 
 @runtime_checkable
+class ImageBounded(Protocol):
+    """A selector that knows the most LIVE observation images it can put in one request."""
+
+    def max_images(self, slots: int) -> int:
+        """Worst-case LIVE observation images with ``slots`` memory slots."""
+
+
+@runtime_checkable
+class PeriodicJoints(Protocol):
+    """An embodiment whose joints wrap (continuous revolute joints): the continuity guard compares them mod 2π."""
+
+    periodic_joints: Mapping[str, Sequence[bool]]
+    """Per arm, one flag per joint in ``ArmSpec.joints`` order."""
+
+
+@runtime_checkable
+class Privileged(Protocol):
+    """A model that reads simulator state (a scripted expert): its results are labelled privileged."""
+
+    privileged: bool
+
+
+@runtime_checkable
 class ImageBudgeted(Protocol):
     """A selector that shapes its selection to the LIVE images a request has room for."""
 

@@ -30,7 +30,7 @@ from .artifacts import (
     run_directory_lock,
 )
 from .budget import RunBudgetReached, run_cost
-from .contracts import EpisodeContext
+from .contracts import EpisodeContext, Privileged
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, EpisodeSettings, run_episode
 from .horizon import resolve_horizon
@@ -299,7 +299,8 @@ class EpisodeRunner:
             )
         finally:
             recorder.close()
-        return result_row(result, settings, key, self.fingerprint, bool(getattr(self._model, "privileged", False)))
+        privileged = isinstance(self._model, Privileged) and bool(self._model.privileged)
+        return result_row(result, settings, key, self.fingerprint, privileged)
 
     def close(self) -> None:
         if self.embodiment is not None:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .contracts import ActContext
+from .contracts import ActContext, PeriodicJoints
 from .geometry import accumulate_pose, wrap_angle
 from .grammar import (  # one implementation for TRAIN and LIVE
     MAX_NOTE_CHARS,
@@ -361,7 +361,7 @@ class Executor:
         self.tracking_orientation_rad = float(tracking_orientation_rad)
         self.tracking_joint_rad = float(tracking_joint_rad)
         self.before_act = before_act
-        declared = getattr(embodiment, "periodic_joints", None) or {}
+        declared = (embodiment.periodic_joints or {}) if isinstance(embodiment, PeriodicJoints) else {}
         self._periodic: dict[str, np.ndarray | None] = {}
         for arm in spec.arms:
             mask = declared.get(arm.name)

@@ -21,7 +21,7 @@ import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .contracts import ImageBudgeted, MemorySelection, MemorySelector
+from .contracts import ImageBounded, ImageBudgeted, MemorySelection, MemorySelector
 from .options import unknown_options
 from .types import Interaction
 
@@ -276,9 +276,8 @@ def live_image_bound(selector: MemorySelector, slots: int, nominal_chunks: int) 
     adjacent chunks share endpoints: it is estimated as ``nominal_chunks + 1`` (T/H full-length
     chunks). The request builder still counts every request exactly and refuses one over the cap.
     """
-    exact = getattr(selector, "max_images", None)
-    if callable(exact):
-        return int(exact(slots))
+    if isinstance(selector, ImageBounded):
+        return int(selector.max_images(slots))
     shown = selector.max_shown(slots)
     if shown is None:
         return nominal_chunks + 1
