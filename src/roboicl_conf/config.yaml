@@ -109,7 +109,9 @@ hydra:
         model=scripted|litellm|replay (model.name=openai/gpt-4.1-mini ...)  shots=K  blocks_per_demo=J
         memory=anchored|anchored_append|first_recent|full|none  memory_slots=B  horizon=auto|H
         step_limit=T  seed=S  concurrency=N  video=true|false  budget.max_cost_usd=...  gate=none|jev
-      Sweeps: -m memory=anchored,first_recent (Hydra multirun). Print the composed config: --cfg job.
+        executor=local|ray (episodes on a Ray cluster)  tracking.mlflow=true  tracking.wandb=true
+      Sweeps: -m memory=anchored,first_recent (Hydra multirun; on a Ray cluster: hydra/launcher=ray_cluster).
+      Print the composed config: --cfg job.
     footer: |
       Every setting above can be overridden as key=value; a new key needs +key=value.
     template: |
