@@ -1,8 +1,7 @@
-"""The deterministic execution layer: act arguments -> validated chunk -> executed prefix -> receipt.
+"""The deterministic execution layer: validated chunk -> executed prefix -> receipt.
 
-``parse_act`` turns the model's raw ``act`` arguments into an ``ActionChunk`` or a zero-step
-``InvalidActionReceipt`` whose detail says exactly what to fix; it never clips or rewrites a number,
-because a silently changed action would make the receipt lie about what the model asked for.
+The model's raw ``act`` arguments become an ``ActionChunk`` (or a zero-step refusal) in
+``validation.parse_act``, re-exported here.
 
 ``Executor.execute`` runs a chunk one control step at a time:
 
@@ -17,7 +16,6 @@ without limits, whose differences the continuity guard wraps at 2π.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
@@ -35,206 +33,23 @@ from .grammar import (  # one implementation for TRAIN and LIVE
     tracking_json,
 )
 from .types import (
-    ARM_ACTION_WIDTH,
     ActionChunk,
     ArmCommand,
     ArmSpec,
     EmbodimentSpec,
     ExecutionReceipt,
     IKResult,
-    InvalidActionReceipt,
     Observation,
     RobotState,
 )
+from .validation import ACT_FIELDS, BOUND_TOLERANCE, MAX_ARGUMENT_CHARS, is_utf8_text, parse_act
 
-#: Arguments longer than this are refused unparsed; a 25 x 14 chunk with a full note is ~12k characters.
-MAX_ARGUMENT_CHARS = 1_000_000
-#: Norm bounds are compared with this slack so that a row computed to exactly the bound passes.
-BOUND_TOLERANCE = 1e-6
 #: Consecutive over-limit tracking residuals that interrupt a chunk.
 TRACKING_CONSECUTIVE = 2
 #: Bisection steps for a refused row's largest admissible scale (1/128 resolution, ~8 IK solves).
 ADMISSIBLE_SCALE_BISECTIONS = 7
 
-ACT_FIELDS = ("actions", "execution_note")
-_ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
-_SHOWN_VIOLATIONS = 3
-
 TRACKING_REASON = "Two consecutive large arm target residuals; reobserve and replan."
-
-
-# --------------------------------------------------------------------------------------------------
-# Parsing and validation
-# --------------------------------------------------------------------------------------------------
-
-
-class _DuplicateKey(ValueError):
-    pass
-
-
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise _DuplicateKey(key)
-        out[key] = value
-    return out
-
-
-def _json_type(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, (int, float)):
-        return "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, list):
-        return "array"
-    if isinstance(value, dict):
-        return "object"
-    return type(value).__name__
-
-
-def is_utf8_text(text: str) -> bool:
-    """False for strings holding lone surrogates (JSON ``"\\ud800"``): they cannot be encoded to send."""
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
-        return False
-    return True
-
-
-def _column_name(spec: EmbodimentSpec, column: int) -> str:
-    arm = spec.arms[column // ARM_ACTION_WIDTH].name
-    return f"{arm} {_ARM_COLUMNS[column % ARM_ACTION_WIDTH]}"
-
-
-def parse_act(
-    arguments: str, spec: EmbodimentSpec, horizon: int, observation_step: int
-) -> ActionChunk | InvalidActionReceipt:
-    """Validate raw ``act`` arguments against ``spec`` and the horizon ``H``; never raises on content.
-
-    Accepts exactly ``{"actions": [H rows of d_a finite numbers], "execution_note": "<=400 chars"}``
-    with grippers in ``[0, 1]`` and, per row and arm, translation and rotation-vector norms within
-    ``spec``'s per-step bounds. Anything else returns an ``InvalidActionReceipt`` naming the first
-    structural problem (or up to three bound violations).
-    """
-
-    def fail(detail: str) -> InvalidActionReceipt:
-        return InvalidActionReceipt(observation_step=observation_step, detail=detail)
-
-    d_a = spec.action_dim
-    shape = f"{horizon} rows of {d_a} numbers"
-    if isinstance(arguments, (bytes, bytearray)):
-        try:
-            arguments = arguments.decode("utf-8")
-        except UnicodeDecodeError:
-            return fail("act arguments are not UTF-8 text; send one JSON object")
-    if not isinstance(arguments, str):
-        return fail(f"act arguments must be a JSON string, got {type(arguments).__name__}")
-    if len(arguments) > MAX_ARGUMENT_CHARS:
-        return fail(
-            f"act arguments are {len(arguments)} characters, over the {MAX_ARGUMENT_CHARS} limit; "
-            f"send only actions ({shape}) and a short execution_note"
-        )
-    if not is_utf8_text(arguments):
-        return fail("act arguments hold a lone UTF-16 surrogate, which is not text; send plain UTF-8 JSON")
-    try:
-        payload = json.loads(arguments, object_pairs_hook=_no_duplicates)
-    except _DuplicateKey as exc:
-        return fail(f"field {exc.args[0]!r} appears more than once; give each field exactly once")
-    except json.JSONDecodeError as exc:
-        return fail(
-            f"act arguments are not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}); "
-            'send one object {"actions": [[...], ...], "execution_note": "..."}'
-        )
-    except RecursionError:
-        return fail(f"act arguments nest too deeply to parse; actions is a flat list of {shape}")
-    except (ValueError, TypeError, OverflowError, MemoryError) as exc:
-        return fail(f"act arguments could not be parsed as JSON ({str(exc)[:120]})")
-
-    if not isinstance(payload, dict):
-        return fail(
-            f"act arguments must be a JSON object with fields actions and execution_note, "
-            f"got a JSON {_json_type(payload)}"
-        )
-    for name in ACT_FIELDS:
-        if name not in payload:
-            return fail(f"missing field {name!r}; the act call needs both actions and execution_note")
-    extra = [k for k in payload if k not in ACT_FIELDS]
-    if extra:
-        return fail(
-            f"unexpected field {extra[0]!r}; the only fields are actions and execution_note"
-        )
-
-    note = payload["execution_note"]
-    if not isinstance(note, str):
-        return fail(f"execution_note must be a string, got a JSON {_json_type(note)}")
-    if len(note) > MAX_NOTE_CHARS:
-        return fail(f"execution_note has {len(note)} characters; the limit is {MAX_NOTE_CHARS}")
-    if not is_utf8_text(note):
-        # A lone \ud800-\udfff escape decodes to a string no request can carry to a provider.
-        return fail("execution_note holds a lone surrogate escape (\\ud800-\\udfff without its pair); "
-                    "write the note as plain text")
-
-    actions = payload["actions"]
-    if not isinstance(actions, list):
-        return fail(f"actions must be an array of {shape}, got a JSON {_json_type(actions)}")
-    if len(actions) != horizon:
-        return fail(f"actions has {len(actions)} rows; it needs exactly {shape} (H={horizon})")
-    rows = np.empty((horizon, d_a), dtype=float)
-    for i, row in enumerate(actions):
-        if not isinstance(row, list):
-            return fail(f"actions row {i} is a JSON {_json_type(row)}, not an array of {d_a} numbers")
-        if len(row) != d_a:
-            return fail(
-                f"actions row {i} has {len(row)} numbers; each row needs exactly {d_a} "
-                f"({row_layout(spec)})"
-            )
-        for j, value in enumerate(row):
-            where = f"actions row {i} column {j} ({_column_name(spec, j)})"
-            if isinstance(value, bool):
-                return fail(f"{where} is a boolean; use a number")
-            if not isinstance(value, (int, float)):
-                return fail(f"{where} is a JSON {_json_type(value)}, not a number")
-            try:
-                number = float(value)
-            except OverflowError:
-                return fail(f"{where} is too large to be a number of metres or radians")
-            if not math.isfinite(number):
-                return fail(f"{where} is {number}; every number must be finite")
-            rows[i, j] = number
-
-    problems: list[str] = []
-    t_bound, r_bound = spec.max_translation_m, spec.max_rotation_rad
-    for i in range(horizon):
-        for a, arm in enumerate(spec.arms):
-            block = rows[i, spec.arm_slice(a)]
-            gripper = block[6]
-            if not 0.0 <= gripper <= 1.0:
-                problems.append(f"actions row {i}: {arm.name} gripper {gripper:g} is outside [0, 1]")
-            t = float(np.linalg.norm(block[:3]))
-            if t > t_bound + BOUND_TOLERANCE:
-                problems.append(
-                    f"actions row {i}: {arm.name} translation norm {t:.6g} m exceeds the "
-                    f"per-step bound {t_bound:g} m"
-                )
-            r = float(np.linalg.norm(block[3:6]))
-            if r > r_bound + BOUND_TOLERANCE:
-                problems.append(
-                    f"actions row {i}: {arm.name} rotation norm {r:.6g} rad exceeds the "
-                    f"per-step bound {r_bound:g} rad"
-                )
-    if problems:
-        shown = "; ".join(problems[:_SHOWN_VIOLATIONS])
-        more = f" (and {len(problems) - _SHOWN_VIOLATIONS} more)" if len(problems) > _SHOWN_VIOLATIONS else ""
-        return fail(
-            f"{shown}{more}. Bounds are Euclidean norms of [dx,dy,dz] and [rx,ry,rz] per arm per "
-            "row; spread larger motions over more rows."
-        )
-    return ActionChunk(rows=rows, note=note)
 
 
 # --------------------------------------------------------------------------------------------------
