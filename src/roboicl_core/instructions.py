@@ -41,6 +41,18 @@ def instructions_text(
     per segment (action reuse); ``None`` or ``horizon`` keeps the one-segment text unchanged.
     """
     spec = spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    return "\n\n".join([
+        *_robot_rules(spec, task),
+        *_action_rules(spec, horizon, plan_rows, step_limit),
+        *_context_rules(train),
+        _continuity_rule(spec),
+        _images_rule(spec),
+        *_calibration_rule(spec, calibration, train),
+    ])
+
+
+def _robot_rules(spec: EmbodimentSpec, task: TaskSpec) -> list[str]:
+    """Who the model is, the controlled point (the frame the IK moves), the gripper and the row layout."""
     arms = spec.arms
     multi = len(arms) > 1
     d_a = spec.action_dim
@@ -51,7 +63,7 @@ def instructions_text(
         for a in arms
     )
     grip_keys = ", ".join(f"`{a.state_prefix}ee_joint_state`" for a in arms)
-    rules = [
+    return [
         f"You control the {spec.name} robot ({'arms ' + ', '.join(spec.arm_names) if multi else 'one arm'}). "
         f"{spec.description} Each turn you receive RGB images, the task instruction and proprioception, and "
         f"you answer with exactly one `{ACT}` tool call. Reason internally; `execution_note` is a brief note "
@@ -69,6 +81,12 @@ def instructions_text(
         "is the previous command, not the measured aperture, so judge whether an object is held from the images.",
         f"Each action row has {d_a} numbers: {row_layout(spec)}, at most six decimals. "
         f"robot_state keys per arm: {state_keys}.",
+    ]
+
+
+def _action_rules(spec: EmbodimentSpec, horizon: int, plan_rows: int | None, step_limit: int) -> list[str]:
+    """The action space, the per-step bounds, the workspace, rows per call, the rate and the receipts."""
+    return [
         "Action space: per arm, [dx, dy, dz] is a world-frame translation increment in metres and "
         "[rx, ry, rz] a world-frame rotation-vector increment in radians (axis times angle, not Euler "
         "angles). Start from the latest observed EE pose and accumulate within a chunk: "
@@ -86,6 +104,11 @@ def instructions_text(
         "replan from the latest observation. Small tracking residuals do not prove a grasp or task "
         "completion. The observation after a receipt shows the state after the executed prefix.",
     ]
+
+
+def _context_rules(train: bool) -> list[str]:
+    """How to read TRAIN examples, retained LIVE chunks and gaps."""
+    rules: list[str] = []
     if train:
         rules.append(
             "TRAIN examples are separate recorded trajectories of this task in other layouts. Learn the "
@@ -101,10 +124,7 @@ def instructions_text(
         '<OBSERVATION_END step="N"/> closes one observation\'s views and never means the episode ended. '
         "Use the latest LIVE observation for current geometry."
     )
-    rules.append(_continuity_rule(spec))
-    rules.append(_images_rule(spec))
-    rules.extend(_calibration_rule(spec, calibration, train))
-    return "\n\n".join(rules)
+    return rules
 
 
 def _continuity_rule(spec: EmbodimentSpec) -> str:
