@@ -332,13 +332,7 @@ def build_train_episode(
     traj.check(spec)
     cache = image_cache or ImageCache()
     where = f"demonstration {traj.source_id!r}"
-    try:
-        starts = _select(method, traj, spec, horizon, count)
-    except WindowSelectionError as exc:
-        raise WindowSelectionError(
-            f"{where} (N={traj.num_frames}, H={horizon}, J={count}, bounds "
-            f"{spec.max_translation_m} m / {spec.max_rotation_rad} rad per step): {exc}"
-        ) from None
+    starts = _starts(method, traj, spec, horizon, count, where)
     eid = traj.episode_id
     observations: dict[int, TrainObservation] = {}
 
@@ -385,9 +379,34 @@ def build_train_episode(
         records[-1] = TrainObservation(last.step, last.state, last.image, end_of_example=True)
 
     calibration = traj.calibration.get(spec.head_camera) if spec.head_camera else None
-    provenance = {
+    return TrainEpisode(
+        source_id=traj.source_id,
+        episode_id=eid,
+        num_frames=traj.num_frames,
+        starts=tuple(starts),
+        records=tuple(records),
+        calibration=calibration,
+        terminal_gap=terminal_gap,
+        provenance=_provenance(traj, starts, terminal, terminal_gap),
+    )
+
+
+def _starts(method: str, traj: Trajectory, spec: EmbodimentSpec, horizon: int, count: int, where: str) -> list[int]:
+    """The selected window starts; a failed selection names the demonstration and its numbers."""
+    try:
+        return _select(method, traj, spec, horizon, count)
+    except WindowSelectionError as exc:
+        raise WindowSelectionError(
+            f"{where} (N={traj.num_frames}, H={horizon}, J={count}, bounds "
+            f"{spec.max_translation_m} m / {spec.max_rotation_rad} rad per step): {exc}"
+        ) from None
+
+
+def _provenance(traj: Trajectory, starts: Sequence[int], terminal: int, terminal_gap: bool) -> dict[str, Any]:
+    """Where a TRAIN episode came from and which windows it kept."""
+    return {
         "source_id": traj.source_id,
-        "episode_id": eid,
+        "episode_id": traj.episode_id,
         "task": traj.task,
         "embodiment": traj.embodiment,
         "layout": traj.layout,
@@ -398,16 +417,6 @@ def build_train_episode(
         "terminal_frame": terminal,
         "terminal_gap": terminal_gap,
     }
-    return TrainEpisode(
-        source_id=traj.source_id,
-        episode_id=eid,
-        num_frames=traj.num_frames,
-        starts=tuple(starts),
-        records=tuple(records),
-        calibration=calibration,
-        terminal_gap=terminal_gap,
-        provenance=provenance,
-    )
 
 
 def build_train_bundle(

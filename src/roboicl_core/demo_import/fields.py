@@ -239,6 +239,30 @@ def build_trajectory(
     camera size when they differ, then JPEG-encoded like every recorded frame.
     """
     where = f"demonstration {source_id[:16]}…"
+    n = _observation_count(spec, arms, where)
+    rows, targets, grip = _rows_and_targets(spec, arms, n, initial_gripper)
+    states = _states(spec, arms, n, grip, initial_gripper)
+    jpegs = _jpegs(spec, frames, n, where)
+    traj = Trajectory(
+        source_id=source_id,
+        task=task,
+        embodiment=embodiment or spec.name,
+        states=states,
+        actions=rows,
+        targets=targets,
+        frames=jpegs,
+        calibration=dict(calibration or {}),
+        layout=int(layout),
+        seed=int(seed),
+        success=bool(success),
+        meta=dict(meta or {}),
+    )
+    traj.check(spec)
+    return traj
+
+
+def _observation_count(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], where: str) -> int:
+    """N, the observations every arm's series holds; a mismatch names the arm and the selector to fix."""
     n = None
     for arm in spec.arms:
         if arm.name not in arms:
@@ -264,6 +288,12 @@ def build_trajectory(
     if n < 2:
         raise DemoImportError(f"{where} has {n} observation(s); a demonstration needs at least 2.")
 
+    return n
+
+
+def _rows_and_targets(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, initial_gripper: float
+                      ) -> tuple[np.ndarray, list[dict[str, ArmCommand]], dict[str, np.ndarray]]:
+    """Each step's world-frame increment to its absolute target, the targets, and each arm's gripper commands."""
     rows = np.zeros((n - 1, spec.action_dim))
     targets: list[dict[str, ArmCommand]] = [{} for _ in range(n - 1)]
     grip: dict[str, np.ndarray] = {}
@@ -283,6 +313,11 @@ def build_trajectory(
             rows[f, col + 6] = g[f]
             targets[f][arm.name] = ArmCommand(np.r_[goal[f, :3], quat_normalize(goal[f, 3:])], float(g[f]))
 
+    return rows, targets, grip
+
+
+def _states(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, grip: Mapping[str, np.ndarray],
+            initial_gripper: float) -> list[RobotState]:
     states = []
     for f in range(n):
         states.append(
@@ -299,6 +334,11 @@ def build_trajectory(
             )
         )
 
+    return states
+
+
+def _jpegs(spec: EmbodimentSpec, frames: Mapping[str, Sequence[np.ndarray]], n: int, where: str) -> dict[str, list[bytes]]:
+    """Every camera's N frames, resized to the spec's size when they differ (warned once), as JPEGs."""
     jpegs: dict[str, list[bytes]] = {}
     for cam in spec.cameras:
         seq = frames.get(cam.name)
@@ -314,22 +354,7 @@ def build_trajectory(
                         shape[1], shape[0], cam.width, cam.height)
         jpegs[cam.name] = [encode_jpeg(_fit_frame(img, cam.width, cam.height)) for img in seq]
 
-    traj = Trajectory(
-        source_id=source_id,
-        task=task,
-        embodiment=embodiment or spec.name,
-        states=states,
-        actions=rows,
-        targets=targets,
-        frames=jpegs,
-        calibration=dict(calibration or {}),
-        layout=int(layout),
-        seed=int(seed),
-        success=bool(success),
-        meta=dict(meta or {}),
-    )
-    traj.check(spec)
-    return traj
+    return jpegs
 
 
 def _read_arm(fields_: ArmFields, read: Callable[[str], np.ndarray], n: int, rows: int,
