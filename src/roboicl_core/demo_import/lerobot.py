@@ -264,6 +264,27 @@ class LeRobotSource:
         arms = {arm: _read_arm(fl, read, n, n - 1, where) for arm, fl in self.arm_fields.items()}
 
         fps = float(info.get("fps", self.spec.control_hz))
+        frames = self._frames(info, episode, table, n, fps, v3, chunk, where)
+        tasks = episode.get("tasks") or []
+        digest = self._hash(data_path)
+        targets = {a: ("absolute" if s.targets is not None else "next_observation") for a, s in arms.items()}
+        return build_trajectory(
+            self.spec, arms, frames,
+            source_id=hashlib.sha256(f"{digest}/episode_{e}".encode()).hexdigest(),
+            task=self.task or self.path.name,
+            embodiment=self.embodiment,
+            initial_gripper=self.initial_gripper,
+            calibration=self.calibration,
+            layout=e,
+            meta={"importer": "lerobot", "path": str(self.path), "codebase_version": info["codebase_version"],
+                  "episode_index": e, "data_file": str(data_path.relative_to(self.path)),
+                  "data_sha256": digest, "fps": fps, "instruction": list(tasks), "targets": targets},
+        )
+
+    def _frames(self, info: Mapping[str, Any], episode: Mapping[str, Any], table: Any, n: int, fps: float,
+                v3: bool, chunk: int, where: str) -> dict[str, list[np.ndarray]]:
+        """Each mapped camera's N frames, from the episode's video file or its image column."""
+        e = int(episode["episode_index"])
         first_ts = float(table["timestamp"][0].as_py()) if "timestamp" in table.column_names and n else 0.0
         frames: dict[str, list[np.ndarray]] = {}
         for cam, key in self.cameras.items():
@@ -290,18 +311,4 @@ class LeRobotSource:
                 )
             frames[cam] = [img[::-1] if self.flip_images else img for img in images]
 
-        tasks = episode.get("tasks") or []
-        digest = self._hash(data_path)
-        targets = {a: ("absolute" if s.targets is not None else "next_observation") for a, s in arms.items()}
-        return build_trajectory(
-            self.spec, arms, frames,
-            source_id=hashlib.sha256(f"{digest}/episode_{e}".encode()).hexdigest(),
-            task=self.task or self.path.name,
-            embodiment=self.embodiment,
-            initial_gripper=self.initial_gripper,
-            calibration=self.calibration,
-            layout=e,
-            meta={"importer": "lerobot", "path": str(self.path), "codebase_version": info["codebase_version"],
-                  "episode_index": e, "data_file": str(data_path.relative_to(self.path)),
-                  "data_sha256": digest, "fps": fps, "instruction": list(tasks), "targets": targets},
-        )
+        return frames
