@@ -218,14 +218,9 @@ class Executor:
             dispatched = max(0, min(dispatched, int(max_steps)))
         idle = replace(observation, images={})
 
-        if self.before_act is not None:
-            context = ActContext(step=start, spec=spec, state=observation.state, observation=observation,
-                                 dispatched_steps=dispatched)
-            reason = self.before_act(chunk, context)
-            if reason is not None:
-                text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"
-                event = {"type": "action_vetoed", "rejected_action_executed": False, "reason": text}
-                return self._result(start, predicted, 0, [], [event], idle, rejected=True)
+        veto = self._veto(chunk, observation, dispatched)
+        if veto is not None:
+            return self._result(start, predicted, 0, [], [veto], idle, rejected=True)
 
         poses = {a.name: np.asarray(observation.state.arms[a.name].ee_pose, float) for a in spec.arms}
         previous: dict[str, np.ndarray] | None = None  # last accepted joint targets
@@ -236,46 +231,16 @@ class Executor:
         rejected = interrupted = terminal = False
 
         for k in range(dispatched):
-            commands: dict[str, ArmCommand] = {}
-            grippers: dict[str, float] = {}
-            bad_targets: list[dict[str, Any]] = []
-            next_poses: dict[str, np.ndarray] = {}
-            for a, arm in enumerate(spec.arms):
-                block = rows[k, spec.arm_slice(a)]
-                try:
-                    pose = accumulate_pose(poses[arm.name], block[:6])
-                except ValueError as exc:
-                    bad_targets.append({"arm": arm.name, "error": "invalid_candidate", "detail": str(exc)})
-                    continue
-                next_poses[arm.name] = pose
-                # The command (ledger, IK target) is the float32 target, as the reference dispatches it.
-                commands[arm.name] = ArmCommand(
-                    pose=np.asarray(pose, dtype=np.float32).astype(float), gripper=float(block[6])
-                )
-                grippers[arm.name] = float(block[6])
+            commands, grippers, next_poses, bad_targets = self._row_commands(rows[k], poses)
+            refusal = None
             if bad_targets:
-                events.append(self._rejection("action_rejected_ik_continuity", k, dispatched, bad_targets))
-                rejected = True
-                break
-            outside = self._workspace_violations(commands)
-            if outside:
-                events.append(self._rejection("action_rejected_workspace", k, dispatched, outside))
-                rejected = True
-                break
-
-            observed = {n: np.asarray(q, float).reshape(-1) for n, q in self.embodiment.joint_state().items()}
-            seed = previous if previous is not None else observed
-            results = self.embodiment.solve_ik({n: c.pose for n, c in commands.items()}, seed)
-            joint_targets, violations = self._check_ik(results, observed, seed)
-            if violations:
-                for v in violations:
-                    if v["error"] == "joint_target_jump":
-                        a = spec.arm_names.index(v["arm"])
-                        v["largest_admissible_scale"] = self._admissible_scale(
-                            v["arm"], poses[v["arm"]], rows[k, spec.arm_slice(a)][:6], observed, seed)
-                unreachable = any(v["error"] == "target_unreachable" for v in violations)
-                kind = "action_rejected_unreachable" if unreachable else "action_rejected_ik_continuity"
-                events.append(self._rejection(kind, k, dispatched, violations))
+                refusal = self._rejection("action_rejected_ik_continuity", k, dispatched, bad_targets)
+            elif outside := self._workspace_violations(commands):
+                refusal = self._rejection("action_rejected_workspace", k, dispatched, outside)
+            else:
+                joint_targets, refusal = self._joint_targets(k, dispatched, rows[k], poses, commands, previous)
+            if refusal is not None:
+                events.append(refusal)
                 rejected = True
                 break
 
@@ -307,6 +272,64 @@ class Executor:
             start, predicted, dispatched, steps, events, last_obs,
             rejected=rejected, interrupted=interrupted, terminal=terminal,
         )
+
+    def _veto(self, chunk: ActionChunk, observation: Observation, dispatched: int) -> dict[str, Any] | None:
+        """The ``action_vetoed`` event when a ``roboicl_before_act`` plugin refuses the chunk."""
+        if self.before_act is None:
+            return None
+        context = ActContext(step=int(observation.step), spec=self.spec, state=observation.state,
+                             observation=observation, dispatched_steps=dispatched)
+        reason = self.before_act(chunk, context)
+        if reason is None:
+            return None
+        text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"
+        return {"type": "action_vetoed", "rejected_action_executed": False, "reason": text}
+
+    def _row_commands(self, row: np.ndarray, poses: Mapping[str, np.ndarray]
+                      ) -> tuple[dict[str, ArmCommand], dict[str, float], dict[str, np.ndarray], list[dict[str, Any]]]:
+        """One row's per-arm commands, gripper targets and accumulated poses, or the arms whose target is invalid."""
+        commands: dict[str, ArmCommand] = {}
+        grippers: dict[str, float] = {}
+        bad_targets: list[dict[str, Any]] = []
+        next_poses: dict[str, np.ndarray] = {}
+        for a, arm in enumerate(self.spec.arms):
+            block = row[self.spec.arm_slice(a)]
+            try:
+                pose = accumulate_pose(poses[arm.name], block[:6])
+            except ValueError as exc:
+                bad_targets.append({"arm": arm.name, "error": "invalid_candidate", "detail": str(exc)})
+                continue
+            next_poses[arm.name] = pose
+            # The command (ledger, IK target) is the float32 target, as the reference dispatches it.
+            commands[arm.name] = ArmCommand(
+                pose=np.asarray(pose, dtype=np.float32).astype(float), gripper=float(block[6])
+            )
+            grippers[arm.name] = float(block[6])
+        return commands, grippers, next_poses, bad_targets
+
+    def _joint_targets(self, k: int, dispatched: int, row: np.ndarray, poses: Mapping[str, np.ndarray],
+                       commands: Mapping[str, ArmCommand], previous: dict[str, np.ndarray] | None
+                       ) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
+        """IK for the row's commands (seeded from the last accepted targets) through the continuity guard.
+
+        Returns the joint targets, or the refusal event of row ``k`` (a joint jump names its largest
+        admissible scale of the row).
+        """
+        spec = self.spec
+        observed = {n: np.asarray(q, float).reshape(-1) for n, q in self.embodiment.joint_state().items()}
+        seed = previous if previous is not None else observed
+        results = self.embodiment.solve_ik({n: c.pose for n, c in commands.items()}, seed)
+        joint_targets, violations = self._check_ik(results, observed, seed)
+        if not violations:
+            return joint_targets, None
+        for v in violations:
+            if v["error"] == "joint_target_jump":
+                a = spec.arm_names.index(v["arm"])
+                v["largest_admissible_scale"] = self._admissible_scale(
+                    v["arm"], poses[v["arm"]], row[spec.arm_slice(a)][:6], observed, seed)
+        unreachable = any(v["error"] == "target_unreachable" for v in violations)
+        kind = "action_rejected_unreachable" if unreachable else "action_rejected_ik_continuity"
+        return joint_targets, self._rejection(kind, k, dispatched, violations)
 
     def safety_hold(
         self,
