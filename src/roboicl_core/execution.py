@@ -206,12 +206,7 @@ class Executor:
         """
         spec = self.spec
         start = int(observation.step)
-        rows = np.asarray(chunk.rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != spec.action_dim:
-            raise ValueError(
-                f"chunk rows have shape {rows.shape}; the executor needs (n, {spec.action_dim}) rows "
-                "from parse_act"
-            )
+        rows = self._rows(chunk)
         predicted = int(rows.shape[0])
         dispatched = min(predicted, self.horizon)
         if max_steps is not None:
@@ -272,6 +267,13 @@ class Executor:
             start, predicted, dispatched, steps, events, last_obs,
             rejected=rejected, interrupted=interrupted, terminal=terminal,
         )
+
+    def _rows(self, chunk: ActionChunk) -> np.ndarray:
+        rows = np.asarray(chunk.rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != self.spec.action_dim:
+            raise ValueError(f"chunk rows have shape {rows.shape}; the executor needs (n, {self.spec.action_dim}) "
+                             "rows from parse_act")
+        return rows
 
     def _veto(self, chunk: ActionChunk, observation: Observation, dispatched: int) -> dict[str, Any] | None:
         """The ``action_vetoed`` event when a ``roboicl_before_act`` plugin refuses the chunk."""
