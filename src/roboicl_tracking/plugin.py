@@ -33,15 +33,12 @@ EPISODE_METRICS = ("score", "success", "steps", "model_calls", "executed_chunks"
 EPISODE_PARAMS = ("task", "category", "layout", "seed", "shots", "blocks_per_demo", "memory_slots", "memory",
                   "gate", "model", "horizon", "ended_by", "key")
 RUN_ID_FILE = "mlflow_run_id"
+#: The run directory's reports each tracker stores with the run.
+REPORT_FILES = ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png")
 
 
 def _tracking(context: Any) -> dict[str, Any]:
     return dict(getattr(getattr(context, "settings", None), "tracking", None) or {})
-
-
-def _options(context: Any) -> dict[str, Any] | None:
-    tracking = _tracking(context)
-    return tracking if tracking.get("mlflow") else None
 
 
 def _run_params(settings: Any) -> dict[str, Any]:
@@ -93,23 +90,22 @@ def _number(value: Any) -> float | None:
 @hookimpl
 def roboicl_episode_end(context: Any, result: Any) -> None:
     tracking = _tracking(context)
+    values = {k: v for k in EPISODE_METRICS if (v := _number(result.get(k))) is not None}
     if tracking.get("wandb"):
         from .wandb_log import log_episode
 
-        log_episode(tracking, Path(context.run_dir), _run_params(context.settings),
-                    {k: v for k in EPISODE_METRICS if (v := _number(result.get(k))) is not None})
-    options = _options(context)
-    if options is None:
+        log_episode(tracking, Path(context.run_dir), _run_params(context.settings), values)
+    if not tracking.get("mlflow"):
         return
-    client = _client(options)
-    parent = _parent(client, options, Path(context.run_dir))
+    client = _client(tracking)
+    parent = _parent(client, tracking, Path(context.run_dir))
     experiment_id = client.get_run(parent).info.experiment_id
     child = client.create_run(experiment_id, run_name=str(result.get("key")),
                               tags={"mlflow.parentRunId": parent, "roboicl.episode": str(result.get("key"))})
     from mlflow.entities import Metric, Param
 
     now = int(__import__("time").time() * 1000)
-    metrics = [Metric(k, v, now, 0) for k in EPISODE_METRICS if (v := _number(result.get(k))) is not None]
+    metrics = [Metric(k, v, now, 0) for k, v in values.items()]
     params = [Param(k, str(result.get(k))) for k in EPISODE_PARAMS if k in result]
     client.log_batch(child.info.run_id, metrics=metrics, params=params)
     client.set_terminated(child.info.run_id, "FINISHED")
@@ -124,7 +120,7 @@ def roboicl_run_end(context: Any) -> None:
     if tracking.get("wandb"):
         from .wandb_log import log_run
 
-        log_run(tracking, run_dir, params, metrics, list(context.rows or []))
+        log_run(tracking, run_dir, params, metrics, list(context.rows or []), REPORT_FILES)
     if not tracking.get("mlflow"):
         return
     from mlflow.entities import Metric, Param
@@ -138,7 +134,7 @@ def roboicl_run_end(context: Any) -> None:
         metrics=[Metric(k, v, now, 0) for k, v in metrics.items()],
         params=[Param(k, str(v)) for k, v in params.items() if k not in logged],
     )
-    for name in ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png"):
+    for name in REPORT_FILES:
         if (run_dir / name).exists():
             client.log_artifact(parent, str(run_dir / name))
     client.set_terminated(parent, "FINISHED")

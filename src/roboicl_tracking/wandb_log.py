@@ -24,7 +24,6 @@ RUN_ID_FILE = "wandb_run_id"
 #: Results-row fields in the per-episode table.
 TABLE_COLUMNS = ("key", "task", "category", "layout", "seed", "score", "success", "steps", "model_calls",
                  "tokens_in", "tokens_cached", "cost_usd", "ended_by")
-FILES = ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png")
 
 
 def _run(options: dict[str, Any], run_dir: Path, params: dict[str, Any]) -> Any:
@@ -52,7 +51,7 @@ def log_episode(options: dict[str, Any], run_dir: Path, params: dict[str, Any], 
 
 
 def log_run(options: dict[str, Any], run_dir: Path, params: dict[str, Any], metrics: dict[str, float],
-            rows: list[dict[str, Any]]) -> None:
+            rows: list[dict[str, Any]], files: tuple[str, ...]) -> None:
     import wandb
 
     run = _run(options, run_dir, params)
@@ -61,7 +60,7 @@ def log_run(options: dict[str, Any], run_dir: Path, params: dict[str, Any], metr
         table.add_data(*[row.get(c) for c in TABLE_COLUMNS])
     run.log({"episodes": table})
     run.summary.update(metrics)
-    for name in FILES:
+    for name in files:
         if (run_dir / name).exists():
             run.save(str(run_dir / name), base_path=str(run_dir), policy="now")
     run.finish()
