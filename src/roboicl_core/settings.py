@@ -288,15 +288,9 @@ def _command(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any], dict[str, Any
     export = dict(cfg.get("export") or {})
     tracking = dict(cfg.get("tracking") or {})
     if tracking.get("mlflow"):
-        import importlib.util
-
-        if importlib.util.find_spec("mlflow") is None:
-            raise ConfigError("tracking.mlflow=true needs MLflow; install the extra: pip install 'roboicl[tracking]'.")
+        _require("mlflow", "tracking.mlflow=true needs MLflow; install the extra: pip install 'roboicl[tracking]'.")
     if tracking.get("wandb"):
-        import importlib.util
-
-        if importlib.util.find_spec("wandb") is None:
-            raise ConfigError("tracking.wandb=true needs W&B; install the extra: pip install 'roboicl[wandb]'.")
+        _require("wandb", "tracking.wandb=true needs W&B; install the extra: pip install 'roboicl[wandb]'.")
         if tracking.get("wandb_mode", "offline") not in ("offline", "online"):
             raise ConfigError(f"tracking.wandb_mode={tracking.get('wandb_mode')!r} is not valid; use offline or online.")
     if command == "export":
@@ -308,6 +302,14 @@ def _command(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any], dict[str, Any
         if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
             raise ConfigError(f"export.episodes={count!r} is not valid; use null (all) or an integer >= 1.")
     return command, export, tracking
+
+
+def _require(module: str, problem: str) -> None:
+    """``problem`` (which names the extra to install) when ``module`` is not importable."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise ConfigError(problem)
 
 
 #: ``executor=<name>``: the options each executor takes.
@@ -325,10 +327,7 @@ def _executor(cfg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
         known = ", ".join(sorted(EXECUTORS[name])) or "none"
         raise ConfigError(f"executor={name} takes no option {', '.join(unknown)} (its options: {known}).")
     if name == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise ConfigError('executor=ray needs Ray; install the extra: pip install -e ".[ray]".')
+        _require("ray", 'executor=ray needs Ray; install the extra: pip install -e ".[ray]".')
         cpus = node.get("num_cpus", 1)
         if isinstance(cpus, bool) or not isinstance(cpus, (int, float)) or not cpus > 0:
             raise ConfigError(f"executor.num_cpus={cpus!r} is not valid; use a number > 0 (CPUs per episode).")
