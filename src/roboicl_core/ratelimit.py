@@ -45,33 +45,54 @@ class SharedRateLimit:
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
-    def _read(self, now: float) -> list[list[float]]:
+    def _read(self) -> list[list[float]]:
         try:
             sent = json.loads(self.path.read_text())
         except (OSError, ValueError):
             sent = []
-        return [s for s in sent if isinstance(s, list) and len(s) == 2 and now - s[0] < self.window_s]
+        return [s for s in sent if isinstance(s, list) and len(s) == 2]
 
     def acquire(self, tokens: int = 0) -> float:
         """Wait until a request of ``tokens`` input tokens fits, record it; returns the seconds waited."""
         if self.requests is None and self.tokens is None:
             return 0.0
-        tokens = int(tokens)
-        if self.tokens is not None and tokens > self.tokens:
-            tokens = self.tokens  # one request above the whole budget still goes, alone in its window
-        waited = 0.0
-        while True:
-            with self._locked():
-                now = self.clock()
-                sent = self._read(now)
-                pause = window_pause(sent, now, tokens, self.requests, self.tokens, self.window_s)
-                if pause is None:
-                    sent.append([now, tokens])
-                    atomic_write_text(self.path, json.dumps(sent), durable=False)
-                    self.waited_s += waited
-                    return waited
-            self.sleep(pause)
-            waited += pause
+        waited = wait_for_room(self._take, tokens, self.tokens, self.sleep)
+        self.waited_s += waited
+        return waited
+
+    def _take(self, tokens: int) -> float | None:
+        with self._locked():
+            now = self.clock()
+            sent = self._read()
+            pause = window_take(sent, now, tokens, self.requests, self.tokens, self.window_s)
+            if pause is None:
+                atomic_write_text(self.path, json.dumps(sent), durable=False)
+            return pause
+
+
+def wait_for_room(take: Callable[[int], float | None], tokens: int, token_cap: int | None,
+                  sleep: Callable[[float], None]) -> float:
+    """Call ``take(tokens)`` until it records the request, sleeping the pause it names; the seconds waited.
+
+    A request above the whole token budget counts as the budget: it still goes, alone in its window.
+    """
+    tokens = int(tokens) if token_cap is None else min(int(tokens), token_cap)
+    waited = 0.0
+    while (pause := take(tokens)) is not None:
+        sleep(pause)
+        waited += pause
+    return waited
+
+
+def window_take(sent: list[list[float]], now: float, tokens: int, requests: int | None,
+                token_cap: int | None, window_s: float) -> float | None:
+    """Drop from ``sent`` (in place) what left the window; record the request and return ``None`` when it
+    fits, else the seconds to wait (``window_pause``)."""
+    sent[:] = [s for s in sent if now - s[0] < window_s]
+    pause = window_pause(sent, now, tokens, requests, token_cap, window_s)
+    if pause is None:
+        sent.append([now, tokens])
+    return pause
 
 
 def window_pause(sent: list[list[float]], now: float, tokens: int, requests: int | None,
@@ -84,4 +105,4 @@ def window_pause(sent: list[list[float]], now: float, tokens: int, requests: int
         return None
     return max(0.01, sent[0][0] + window_s - now) if sent else 0.01
 
-__all__ = ["SharedRateLimit", "window_pause"]
+__all__ = ["SharedRateLimit", "wait_for_room", "window_pause", "window_take"]

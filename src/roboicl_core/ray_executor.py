@@ -42,7 +42,7 @@ FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "LITELLM_LOCAL_MODEL_COST_MAP
 
 
 class WindowLimit:
-    """The run's provider rate limits in one Ray actor (``ratelimit.window_pause``'s rule)."""
+    """The run's provider rate limits in one Ray actor (``ratelimit.window_take``'s rule)."""
 
     def __init__(self, requests: int | None, tokens: int | None, window_s: float = 60.0) -> None:
         self.requests, self.tokens, self.window_s = requests, tokens, float(window_s)
@@ -50,14 +50,9 @@ class WindowLimit:
 
     def take(self, tokens: int) -> float | None:
         """Record a request of ``tokens`` and return ``None`` when it fits; else the seconds to wait."""
-        from .ratelimit import window_pause
+        from .ratelimit import window_take
 
-        now = time.time()
-        self.sent = [s for s in self.sent if now - s[0] < self.window_s]
-        pause = window_pause(self.sent, now, tokens, self.requests, self.tokens, self.window_s)
-        if pause is None:
-            self.sent.append([now, tokens])
-        return pause
+        return window_take(self.sent, time.time(), tokens, self.requests, self.tokens, self.window_s)
 
 
 class RemoteRateLimit:
@@ -70,11 +65,9 @@ class RemoteRateLimit:
     def acquire(self, tokens: int = 0) -> float:
         import ray
 
-        tokens = int(tokens) if self.tokens_cap is None else min(int(tokens), self.tokens_cap)
-        waited = 0.0
-        while (pause := ray.get(self.actor.take.remote(tokens))) is not None:
-            time.sleep(pause)
-            waited += pause
+        from .ratelimit import wait_for_room
+
+        waited = wait_for_room(lambda t: ray.get(self.actor.take.remote(t)), tokens, self.tokens_cap, time.sleep)
         self.waited_s += waited
         return waited
 
