@@ -6,7 +6,7 @@ around the embodiment's ``apply`` (physics: the control step and its MuJoCo sub-
 harness, the IK, the JPEG encoding and the run-directory writes. The harness is everything else
 in the episode: validation, guards, receipts, memory selection, request building, accounting and
 files. Prints seconds per category, per call, and the harness as a share of physics + rendering
-(the issue's target is <= 25 %).
+(the issue's target is <= 25 %), and the run directory's size per call by kind.
 
     MUJOCO_GL=egl python benchmarks/bench_harness.py [--tasks pick_by_language,swap_blocks] [--layouts 2]
 """
@@ -19,6 +19,7 @@ import functools
 import os
 import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
@@ -44,6 +45,16 @@ def timed(owner: type | object, name: str, label: str) -> None:
             _ACTIVE.pop()
 
     setattr(owner, name, wrapper)
+
+
+def run_dir_sizes(run_dir: Path) -> dict[str, int]:
+    """Bytes in a run directory by kind: request images, request files, replies, and the rest."""
+    sizes = dict.fromkeys(("images", "requests", "replies", "other"), 0)
+    for path in run_dir.rglob("*"):
+        if path.is_file():
+            kind = path.parent.name if path.parent.name in ("requests", "replies") else "other"
+            sizes["images" if path.parent.name == "blobs" else kind] += path.stat().st_size
+    return sizes
 
 
 def main() -> None:
@@ -79,6 +90,7 @@ def main() -> None:
         t0 = time.perf_counter()
         rows = run_suite(settings, progress=False)
         total = time.perf_counter() - t0
+        sizes = run_dir_sizes(Path(tmp) / "run")
     walls = sum(r["wall_seconds"] for r in rows)
     calls = sum(r["model_calls"] for r in rows)
     measured = {k: v for k, v in SPENT.items()}
@@ -90,6 +102,9 @@ def main() -> None:
         v = measured.get(label, 0.0)
         print(f"  {label:<32} {v:7.2f} s  {1000 * v / max(calls, 1):7.1f} ms/call")
     print(f"  {'harness: the rest':<32} {harness - inner:7.2f} s  {1000 * (harness - inner) / max(calls, 1):7.1f} ms/call")
+    kb = {k: v / 1024 / max(calls, 1) for k, v in sizes.items()}
+    print(f"run directory (video off) {sum(kb.values()):.1f} KB per call: "
+          + ", ".join(f"{k} {v:.1f}" for k, v in kb.items()))
     print(f"harness {harness:.2f} s = {100 * harness / sim:.1f} % of physics + rendering ({sim:.2f} s); "
           f"{100 * harness / walls:.1f} % of the episode walls")
 
