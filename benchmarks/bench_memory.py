@@ -1,6 +1,6 @@
 """Bounded memory: one long episode (thousands of steps, B=25 anchored slots) with the scripted model.
 
-The toy MuJoCo arm (tests/toy_arm.py) chases a target that moves on around a small circle each
+The toy MuJoCo arm (tests/support/toy_arm.py) chases a target that moves on around a small circle each
 time it is reached, so the episode never ends early; the real ``model=scripted`` expert answers
 through the same act tool, validation, execution and request building as any model. Camera frames
 are scaled up to ``--image WxH`` (default 640x480, one camera) so that a frame weighs what a real
@@ -28,17 +28,16 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))  # the toy arm is tests.support.toy_arm
 
 import numpy as np  # noqa: E402
-from toy_arm import IMAGE_H, IMAGE_W, REACH_RADIUS_M, REACH_TASK, TOY_ARM_SPEC, ToyArm  # noqa: E402
 
 from roboicl_core.episode import EpisodeSettings, NullRecorder, run_episode  # noqa: E402
 from roboicl_core.images import ImageCache  # noqa: E402
 from roboicl_core.memory import SELECTORS  # noqa: E402
 from roboicl_core.types import CameraSpec, Progress  # noqa: E402
 from roboicl_models.scripted import ScriptedModel  # noqa: E402
+from tests.support.toy_arm import IMAGE_H, IMAGE_W, REACH_RADIUS_M, REACH_TASK, TOY_ARM_SPEC, ToyArm  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 

@@ -18,10 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import fake_provider as fp
 import numpy as np
 import pytest
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
@@ -32,6 +30,8 @@ from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.evaluate import episode_key, fingerprint, run_suite
 from roboicl_core.memory import SELECTORS
 from roboicl_core.settings import ConfigError, resolve
+from tests.support import fake_provider as fp
+from tests.support import toy_plugin
 
 KEY = "sk-test-budget-not-a-real-key-42"
 PRICED = "openai/gpt-4o"  # in litellm's local cost map
@@ -67,7 +67,7 @@ def srv(server):
 
 @pytest.fixture(scope="module")
 def arm():
-    from toy_arm import ToyArm
+    from tests.support.toy_arm import ToyArm
 
     robot = ToyArm()
     yield robot
@@ -75,9 +75,8 @@ def arm():
 
 
 def episode(srv, arm, budget: Budget, name: str = "openai/any", step_limit: int = 100, **kw):
-    from toy_arm import REACH_TASK
-
     from roboicl_litellm.backend import LiteLLMModel
+    from tests.support.toy_arm import REACH_TASK
 
     model = LiteLLMModel(name, api_base=srv.url + "/v1", api_key=KEY, sleep=lambda s: None)
     settings = EpisodeSettings(slots=5, step_limit=step_limit, horizon=5, budget=budget, **kw)
@@ -199,7 +198,7 @@ def litellm():
 
 @pytest.fixture
 def toy_suite(third_party, tmp_path, srv, litellm):
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
 
     def make(*overrides: str):
         with initialize_config_module("roboicl_conf", version_base="1.3"):

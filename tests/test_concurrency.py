@@ -7,13 +7,13 @@ import os
 from pathlib import Path
 
 import pytest
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from roboicl_core import plugins
 from roboicl_core.evaluate import run_suite
 from roboicl_core.settings import resolve
+from tests.support import toy_plugin
 
 SAME = ("key", "score", "success", "model_calls", "steps", "tokens_in", "rejected_calls", "ended_by")
 
@@ -35,10 +35,10 @@ def _files(run_dir: Path) -> dict[str, str]:
 
 
 def test_episodes_in_worker_processes_match_a_sequential_run(third_party, tmp_path, monkeypatch):
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     # Spawned workers start from the environment: they find the toy plugin through PYTHONPATH.
     site = tmp_path / f"site-{toy_plugin.DIST}"
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), str(toy_plugin.TESTS),
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), str(toy_plugin.ROOT),
                                                       os.environ.get("PYTHONPATH", "")]))
     seq = run_suite(_settings(tmp_path / "seq", tmp_path / "demos", 1), progress=False)
     par = run_suite(_settings(tmp_path / "par", tmp_path / "demos", 2), progress=False)

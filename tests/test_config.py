@@ -8,12 +8,12 @@ import subprocess
 import sys
 
 import pytest
-from conftest import EXAMPLE_PLUGIN, REPO
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from roboicl_core import plugins
 from roboicl_core.settings import ConfigError, resolve
+from tests.support import EXAMPLE_PLUGIN, REPO
 
 
 def composed(*overrides: str) -> dict:

@@ -1,7 +1,7 @@
 """Crash safety: an evaluation killed at any moment resumes to every episode exactly once, intact files.
 
 The slow test runs the real command line (``python -m roboicl_core embodiment=toy_arm``, the toy arm
-registered as a third-party plugin through an entry point, see ``toy_plugin.py``), kills it with
+registered as a third-party plugin through an entry point, see ``tests/support/toy_plugin.py``), kills it with
 SIGKILL at a seeded random moment, reruns the same command and checks the run directory. The fast
 tests reproduce in-process what a kill can leave behind (a torn ``results.jsonl`` line, a half
 written episode directory, stale temporary files) and check that resuming repairs it.
@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import pytest
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
@@ -28,6 +27,7 @@ from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.evaluate import episode_key, run_suite
 from roboicl_core.settings import resolve
+from tests.support import toy_plugin
 
 #: Layouts whose targets the toy arm's scripted expert reaches in a few calls (layout 4 sits near
 #: a singular pose and runs the full step limit, which would make the suite slow, not different).
@@ -67,7 +67,7 @@ def check_run_dir(run_dir: Path, keys: set[str] = KEYS) -> list[dict]:
 
 @pytest.fixture
 def toy_settings(third_party, tmp_path):
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
 
     def make(layouts=LAYOUTS[:2], **overrides):
         with initialize_config_module("roboicl_conf", version_base="1.3"):
@@ -200,7 +200,7 @@ def test_killed_suite_resumes_with_every_episode_exactly_once(tmp_path):
     for seed in (0, 1, 2):
         rng = random.Random(seed)
         run_dir = tmp_path / f"run-{seed}"
-        proc = subprocess.Popen(cli(run_dir), env=env, cwd=toy_plugin.TESTS.parent, start_new_session=True,
+        proc = subprocess.Popen(cli(run_dir), env=env, cwd=toy_plugin.ROOT, start_new_session=True,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             deadline = time.monotonic() + 60
@@ -216,7 +216,7 @@ def test_killed_suite_resumes_with_every_episode_exactly_once(tmp_path):
             proc.stderr.close()
         before = len(read_jsonl(run_dir / "results.jsonl"))
         killed_mid_run += 0 < before < len(KEYS) or (before == 0 and proc.returncode == -signal.SIGKILL)
-        again = subprocess.run(cli(run_dir), env=env, cwd=toy_plugin.TESTS.parent, capture_output=True,
+        again = subprocess.run(cli(run_dir), env=env, cwd=toy_plugin.ROOT, capture_output=True,
                                text=True, timeout=180)
         assert again.returncode == 0, again.stderr[-3000:]
         rows = check_run_dir(run_dir)

@@ -10,7 +10,6 @@ import math
 from pathlib import Path
 
 import h5py
-import icl_helpers as h
 import numpy as np
 import pytest
 
@@ -34,6 +33,7 @@ from roboicl_core.geometry import (
 )
 from roboicl_core.images import decode_jpeg, encode_jpeg
 from roboicl_core.types import ArmCommand, ArmSpec, ArmState, CameraSpec, EmbodimentSpec, RobotState
+from tests.support import icl_helpers as h
 
 W, HT = 64, 48
 N = 12

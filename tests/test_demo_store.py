@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import h5py
-import icl_helpers as h
 import numpy as np
 import pytest
 
@@ -25,6 +24,8 @@ from roboicl_core.grammar import ImagePart, ToolCall, UserMessage
 from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import RequestBuilder
 from roboicl_core.types import ArmCommand
+from tests.support import REPO
+from tests.support import icl_helpers as h
 
 H, J = 5, 3
 
@@ -198,7 +199,7 @@ def test_stored_demonstrations_become_the_train_prefix(stored_three, shots):
 def FailingLayoutArm(bad_layouts):
     """The toy arm whose expert asks for an impossible 1 m jump on some layouts: the executor's
     continuity guard refuses it, so those recordings end unsuccessful after one frame."""
-    from toy_arm import ToyArm
+    from tests.support.toy_arm import ToyArm
 
     class Arm(ToyArm):
         def reset(self, task, layout, seed):
@@ -224,7 +225,7 @@ def FailingLayoutArm(bad_layouts):
 
 
 def test_recorded_toy_arm_demonstrations_round_trip_into_a_bundle(tmp_path):
-    from toy_arm import REACH_TASK, ToyArm
+    from tests.support.toy_arm import REACH_TASK, ToyArm
 
     arm = ToyArm()
     try:
@@ -303,8 +304,8 @@ def test_a_sigkill_during_appends_never_breaks_the_store(tmp_path):
     import time
 
     script = f"""
-import sys; sys.path.insert(0, {str(h.__file__.rsplit('/', 1)[0])!r})
-import icl_helpers as h, numpy as np
+import numpy as np
+from tests.support import REPO, icl_helpers as h
 from roboicl_core.demo_store import DemoStore
 spec = h.franka_spec(width=320, height=240)
 store = DemoStore({str(tmp_path)!r})
@@ -317,7 +318,7 @@ for k in range(1000):
     store = DemoStore(tmp_path)
     rng = np.random.default_rng(0)
     for kill in range(5):
-        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO)
         assert proc.stdout.readline()  # at least one append finished: the file exists
         time.sleep(float(rng.uniform(0.0, 0.3)))
         proc.send_signal(signal.SIGKILL)

@@ -1,7 +1,6 @@
 import hashlib
 import json
 
-import icl_helpers as h
 import numpy as np
 import pytest
 
@@ -21,6 +20,7 @@ from roboicl_core.demos import (
 from roboicl_core.geometry import accumulate_pose
 from roboicl_core.images import ImageCache, decode_jpeg
 from roboicl_core.types import TrajectoryGap
+from tests.support import icl_helpers as h
 
 
 def mask(n_starts, invalid=()):

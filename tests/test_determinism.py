@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from roboicl_core import plugins
 from roboicl_core.evaluate import run_suite
 from roboicl_core.settings import resolve
+from tests.support import toy_plugin
 
 TIMING_KEYS = {"latency_s", "api_seconds", "wall_seconds", "seconds", "gate_seconds"}
 
@@ -45,7 +45,7 @@ def _normalised(path: Path) -> str:
 
 
 def test_two_runs_of_one_seed_write_identical_episode_files(third_party, tmp_path):
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     for name in ("a", "b"):
         run_suite(_settings(tmp_path / name, tmp_path / "demos"), progress=False)
     a, b = tmp_path / "a" / "episodes", tmp_path / "b" / "episodes"

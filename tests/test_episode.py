@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 import pytest
-from list_model import ListModel
-from toy_arm import REACH_TASK, ToyArm
 
 from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.memory import SELECTORS
 from roboicl_models.scripted import ScriptedModel
+from tests.support.list_model import ListModel
+from tests.support.toy_arm import REACH_TASK, ToyArm
 
 
 def still(h: int, d: int = 7) -> str:

@@ -14,10 +14,10 @@ import subprocess
 import sys
 
 import pytest
-from conftest import EXAMPLE_PLUGIN
 
 from roboicl_core import plugins
 from roboicl_core.settings import resolve
+from tests.support import EXAMPLE_PLUGIN
 
 ENTRY_POINTS = {"example": "roboicl_example_plugin.plugin", "example_arm": "roboicl_example_plugin.arm_plugin"}
 # 192 x 144 keeps the software renderer cheap and is a multiple of the video codec's 16-pixel blocks.

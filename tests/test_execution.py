@@ -5,7 +5,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from toy_arm import JOINTS, REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 from roboicl_core.contracts import Embodiment
 from roboicl_core.execution import (
@@ -28,6 +27,7 @@ from roboicl_core.types import (
     Observation,
     RobotState,
 )
+from tests.support.toy_arm import JOINTS, REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 H = 5
 

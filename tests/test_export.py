@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 
 import h5py
-import icl_helpers as h
 import numpy as np
 import pytest
 
 from roboicl_core.demo_import import LeRobotSource, RobomimicSource
 from roboicl_core.export import ExportError, export_lerobot, export_robomimic, robomimic_arms
 from roboicl_core.images import decode_jpeg
+from tests.support import icl_helpers as h
 
 SPECS = {"one arm": h.franka_spec(width=64, height=48), "two arms": h.bimanual_spec(width=64, height=48)}
 
@@ -116,7 +116,6 @@ def _train_rows(run_dir):
 
 @pytest.mark.parametrize("fmt", ["lerobot", "robomimic"])
 def test_a_run_takes_its_train_windows_from_an_exported_dataset(third_party, tmp_path, fmt):
-    import toy_plugin
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
@@ -124,8 +123,9 @@ def test_a_run_takes_its_train_windows_from_an_exported_dataset(third_party, tmp
     from roboicl_core.demo_store import DemoStore
     from roboicl_core.evaluate import run_suite
     from roboicl_core.settings import resolve
+    from tests.support import toy_plugin
 
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
 
     def settings(run_dir, *extra):
         with initialize_config_module("roboicl_conf", version_base="1.3"):
@@ -137,7 +137,7 @@ def test_a_run_takes_its_train_windows_from_an_exported_dataset(third_party, tmp
     run_suite(settings(tmp_path / "from_store"), progress=False)  # records two demonstrations
     s = settings(tmp_path / "unused")
     task = s.tasks[0]
-    from toy_arm import TOY_ARM_SPEC as spec
+    from tests.support.toy_arm import TOY_ARM_SPEC as spec
 
     demos = DemoStore(tmp_path / "store").load(task.embodiment, task.name, spec, 2)
     out = tmp_path / ("export.hdf5" if fmt == "robomimic" else "export")

@@ -4,7 +4,7 @@
 A fixed cycle of server behaviours makes 7 of every 18 requests fail at the transport (429 with
 Retry-After, 500, a stall past the client timeout, connection resets, a body cut off mid-JSON) and
 one more a well-formed reply without a tool call. The suite runs on the toy arm (a third-party
-plugin, ``toy_plugin.py``) and must finish every episode, never spend more than ``max_attempts``
+plugin, ``tests/support/toy_plugin.py``) and must finish every episode, never spend more than ``max_attempts``
 requests on one decision, wait what the provider asked, and count every failed attempt in the
 accounting (per reply, per episode, in ``results.jsonl``) without ever showing it to the model.
 """
@@ -15,10 +15,8 @@ import json
 import threading
 from pathlib import Path
 
-import fake_provider as fp
 import numpy as np
 import pytest
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
@@ -26,6 +24,8 @@ from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.evaluate import run_suite
 from roboicl_core.settings import resolve
+from tests.support import fake_provider as fp
+from tests.support import toy_plugin
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*ReadOnly.*:UserWarning")
 
@@ -101,7 +101,7 @@ def suite(third_party, tmp_path, litellm):
     """(settings, model, schedule, server) for a toy-arm suite against the faulty local provider."""
     from roboicl_litellm.backend import LiteLLMModel
 
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     schedule = Schedule()
     with fp.FakeProvider(lifetime_s=120, default=schedule.action()) as server:
 

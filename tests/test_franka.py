@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from roboicl_core import plugins
 from roboicl_core.execution import Executor
@@ -17,6 +16,7 @@ from roboicl_core.horizon import horizon_for
 from roboicl_core.types import TASK_CATEGORIES, ActionChunk, TaskSpec
 from roboicl_franka import scene
 from roboicl_franka.tasks import TASK_SPECS, TASKS
+from tests.support import REPO
 
 TASK_NAMES = ("lift", "stack", "pick_place_can", "nut_assembly_square", "door")
 

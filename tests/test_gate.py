@@ -8,11 +8,8 @@ import dataclasses
 import json
 from dataclasses import replace
 
-import fake_provider as fp
 import numpy as np
 import pytest
-from list_model import ListModel
-from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 from roboicl_core import plugins
 from roboicl_core.contracts import Gate, GateContext
@@ -27,6 +24,9 @@ from roboicl_core.types import (
     RobotState,
     Usage,
 )
+from tests.support import fake_provider as fp
+from tests.support.list_model import ListModel
+from tests.support.toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 P, H = 15, 5
 

@@ -1,6 +1,5 @@
 import hashlib
 
-import icl_helpers as h
 import numpy as np
 import pytest
 
@@ -16,6 +15,7 @@ from roboicl_core.images import (
     mosaic_size,
 )
 from roboicl_core.types import Observation
+from tests.support import icl_helpers as h
 
 
 def test_mosaic_joins_cameras_left_to_right_in_spec_order():

@@ -7,11 +7,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from toy_arm import HOME_Q, JOINTS, TOY_ARM_XML  # noqa: E402
 
 from roboicl_core.geometry import accumulate_pose, quat_to_mat  # noqa: E402
 from roboicl_core.kinematics import KinematicChain  # noqa: E402
 from roboicl_core.types import IKResult  # noqa: E402
+from tests.support.toy_arm import HOME_Q, JOINTS, TOY_ARM_XML  # noqa: E402
 
 
 def _package_dir(name: str) -> pathlib.Path:

@@ -8,8 +8,6 @@ import email.utils
 import json
 import time
 
-import fake_provider as fp
-import icl_helpers as h
 import pytest
 
 from roboicl_core import providers
@@ -27,6 +25,8 @@ from roboicl_litellm.faults import (
     retry_after_seconds,
 )
 from roboicl_litellm.usage import normalise_usage
+from tests.support import fake_provider as fp
+from tests.support import icl_helpers as h
 
 KEY = "sk-test-not-a-real-key-123"
 
@@ -468,9 +468,9 @@ def test_recorded_reply_replays_offline(model, srv, request_, tmp_path):
 
 def test_episode_loop_turns_a_text_reply_into_a_notice_the_model_sees(model, srv):
     import numpy as np
-    from toy_arm import REACH_TASK, ToyArm
 
     from roboicl_core.episode import EpisodeSettings, run_episode
+    from tests.support.toy_arm import REACH_TASK, ToyArm
 
     rows = np.zeros((5, 7))
     rows[:, 6] = 1.0

@@ -1,6 +1,5 @@
 import json
 
-import icl_helpers as h
 import pytest
 
 from roboicl_core.contracts import MemorySelector
@@ -12,6 +11,7 @@ from roboicl_core.memory import (
     anchor_schedule,
 )
 from roboicl_core.requests import RequestBuilder
+from tests.support import icl_helpers as h
 
 
 def intervals(interactions, indices):

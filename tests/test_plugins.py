@@ -7,10 +7,10 @@ import sys
 import textwrap
 
 import pytest
-from conftest import EXAMPLE_PLUGIN, REPO
 
 from roboicl_core import hookspecs, plugins
 from roboicl_core.plugins import PluginWarning, UnknownPluginError
+from tests.support import EXAMPLE_PLUGIN, REPO
 
 
 def test_builtins_are_registered_through_the_entry_point_group():

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import icl_helpers as h
-from test_memory import builder
-
 from roboicl_core.memory import AnchoredSelector
 from roboicl_core.prompt_cache import PrefixCacheEstimate, provider_granularity, request_fingerprint
 from roboicl_core.requests import message_bytes, message_tokens
+from tests.support import icl_helpers as h
+from tests.test_memory import builder
 
 
 def test_openai_granularity():

@@ -6,7 +6,6 @@ import json
 import os
 from pathlib import Path
 
-import icl_helpers as h
 import pytest
 
 from roboicl_core.demos import build_train_bundle
@@ -22,6 +21,7 @@ from roboicl_core.providers import (
 )
 from roboicl_core.requests import Request, RequestBuilder
 from roboicl_core.types import ActCall, Exchange, Interaction, InvalidActionReceipt
+from tests.support import icl_helpers as h
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("ROBOICL_UPDATE_GOLDEN", "") not in ("", "0")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import toy_plugin
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
@@ -14,6 +13,7 @@ from roboicl_core.evaluate import EpisodeRunner, run_suite
 from roboicl_core.preflight import pin_for_workers
 from roboicl_core.ray_executor import EpisodeActor, WindowLimit, unpack_episode
 from roboicl_core.settings import ConfigError, resolve
+from tests.support import toy_plugin
 
 
 def _settings(run_dir: Path, demos: Path, *extra: str):
@@ -32,7 +32,7 @@ def _files(run_dir: Path) -> dict[str, bytes]:
 
 
 def test_an_actor_returns_episodes_the_driver_unpacks_to_a_local_runs_files(third_party, tmp_path):
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     local = run_suite(_settings(tmp_path / "local", tmp_path / "demos"), progress=False)
     settings = _settings(tmp_path / "remote", tmp_path / "demos")
     driver = EpisodeRunner(settings)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from types import SimpleNamespace
 
-import icl_helpers as h
 import pytest
 
 from roboicl_core.artifacts import EpisodeArtifacts
@@ -14,6 +13,7 @@ from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import RequestBuilder
 from roboicl_core.types import ModelReply, Usage
 from roboicl_models.replay import ReplayConfigError, ReplayError, ReplayModel, roboicl_register
+from tests.support import icl_helpers as h
 
 KEY = "put_bottles-L0-K0-S0"
 

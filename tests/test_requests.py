@@ -1,7 +1,6 @@
 import json
 from dataclasses import replace
 
-import icl_helpers as h
 import pytest
 
 from roboicl_core.demos import build_train_bundle
@@ -10,6 +9,7 @@ from roboicl_core.memory import SELECTORS
 from roboicl_core.providers import prefix_is_stable
 from roboicl_core.requests import ImageBudgetError, RequestBuilder, act_tool
 from roboicl_core.types import Exchange, Interaction, InvalidActionReceipt
+from tests.support import icl_helpers as h
 
 
 def make_builder(spec, *, train=None, calib=True, selector="anchored", slots=5, max_steps=700, horizon=15,

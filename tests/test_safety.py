@@ -12,11 +12,8 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-import fake_provider as fp
 import numpy as np
 import pytest
-import toy_plugin
-from conftest import REPO
 from hydra import compose, initialize_config_module
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
@@ -26,6 +23,8 @@ from roboicl_core.evaluate import run_suite
 from roboicl_core.execution import Executor
 from roboicl_core.settings import resolve
 from roboicl_core.types import ActCall, ActionChunk, ArmState, ModelReply, Observation, RobotState, Usage
+from tests.support import REPO, toy_plugin
+from tests.support import fake_provider as fp
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*ReadOnly.*:UserWarning")
 
@@ -219,7 +218,7 @@ def toy_settings(tmp_path, *overrides: str):
 
 
 def test_safety_box_plugin_vetoes_and_the_model_reads_why(third_party, tmp_path, monkeypatch):
-    from toy_arm import HOME_Q, ToyArm
+    from tests.support.toy_arm import HOME_Q, ToyArm
 
     probe = ToyArm()
     home = probe.ee_pose()[:3]  # the tool frame at the start of every episode
@@ -227,7 +226,7 @@ def test_safety_box_plugin_vetoes_and_the_model_reads_why(third_party, tmp_path,
     lo, hi = home - [0.1, 0.1, 0.1], home + [0.05, 0.1, 0.1]
     monkeypatch.setenv("ROBOICL_SAFETY_BOX", ",".join(f"{v:.4f}" for v in (*lo, *hi)))
     monkeypatch.setenv("ROBOICL_SAFETY_BOX_EMBODIMENTS", "toy_arm")
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     third_party("roboicl-safety-box", {"safety_box": "roboicl_safety_box.plugin"}, SAFETY_BOX_PLUGIN / "src")
     info = {p.name: p for p in plugins.manager().info()}
     assert info["safety_box"].hooks == ["roboicl_before_act"] and not info["safety_box"].builtin
@@ -267,7 +266,7 @@ def test_safety_box_checks_only_dispatched_rows_and_refuses_a_bad_box(monkeypatc
         from roboicl_safety_box import SafetyBox, active_box, configure, plugin
     finally:
         sys.path.remove(str(SAFETY_BOX_PLUGIN / "src"))
-    from toy_arm import TOY_ARM_SPEC
+    from tests.support.toy_arm import TOY_ARM_SPEC
 
     spec = TOY_ARM_SPEC
     obs = observation_at(spec, {"arm": np.array([0.0, 0.0, 0.5])})
@@ -301,7 +300,7 @@ def test_safety_box_checks_only_dispatched_rows_and_refuses_a_bad_box(monkeypatc
 @pytest.fixture
 def provider_cfg(third_party, tmp_path):
     """Compose a toy-arm config whose model is litellm against a local provider that records calls."""
-    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.TESTS)
+    third_party(toy_plugin.DIST, toy_plugin.ENTRY_POINTS, toy_plugin.ROOT)
     rows = np.zeros((H, 7))
     rows[:, 6] = 1.0
     with fp.FakeProvider(lifetime_s=60, default=fp.tool_call({"actions": rows.tolist(),

@@ -14,16 +14,16 @@ import subprocess
 import sys
 from pathlib import Path
 
-import fake_provider as fp
-import icl_helpers as h
 import pytest
-import toy_plugin
-from toy_arm import TOY_ARM_SPEC
 
 from roboicl_core.artifacts import REDACTED, EpisodeArtifacts, atomic_write_json, redact_text, scrub
 from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import RequestBuilder
 from roboicl_core.types import ActCall, ModelReply, Usage
+from tests.support import fake_provider as fp
+from tests.support import icl_helpers as h
+from tests.support import toy_plugin
+from tests.support.toy_arm import TOY_ARM_SPEC
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*ReadOnly.*:UserWarning")
 

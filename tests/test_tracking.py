@@ -48,10 +48,9 @@ def test_a_run_logs_its_episodes_and_summary_to_mlflow_and_a_rerun_keeps_one_run
 def test_tracking_without_mlflow_installed_names_the_extra(tmp_path, monkeypatch):
     import importlib.util
 
-    from test_config import composed
-
     from roboicl_core import plugins
     from roboicl_core.settings import ConfigError, resolve
+    from tests.test_config import composed
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mlflow" else real(name, *a))
@@ -120,10 +119,9 @@ def test_a_run_logs_its_episodes_and_summary_to_wandb_offline_and_a_rerun_resume
 def test_wandb_without_wandb_installed_names_the_extra(monkeypatch):
     import importlib.util
 
-    from test_config import composed
-
     from roboicl_core import plugins
     from roboicl_core.settings import ConfigError, resolve
+    from tests.test_config import composed
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))

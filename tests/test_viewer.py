@@ -12,9 +12,7 @@ import urllib.request
 from html.parser import HTMLParser
 from pathlib import Path
 
-import icl_helpers as h
 import pytest
-from toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 from roboicl_core import viewer
 from roboicl_core.artifacts import EpisodeArtifacts, append_jsonl
@@ -27,6 +25,8 @@ from roboicl_core.report import write_reports
 from roboicl_core.settings import RunSettings
 from roboicl_core.types import ActCall, ModelReply, Usage
 from roboicl_models.scripted import ScriptedModel
+from tests.support import icl_helpers as h
+from tests.support.toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 LAYOUT = 3
 KEY = episode_key(REACH_TASK.name, LAYOUT, 1, 0)

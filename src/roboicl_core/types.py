@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 #: Width of one arm's block in an action row: ``[dx, dy, dz, rx, ry, rz, gripper]``.
 ARM_ACTION_WIDTH = 7
@@ -28,6 +29,10 @@ ARM_ACTION_WIDTH = 7
 TASK_CATEGORIES: tuple[str, ...] = ("Open", "Memory", "Precision", "Long-Horizon")
 #: TRAIN window selection rules (``window_method=...``; see ``demos.select_windows``).
 WINDOW_METHODS: tuple[str, ...] = ("uniform", "terminal_fallback", "gripper_events")
+
+#: Annotation aliases: float arrays (poses, joints, action rows, matrices) and ``HxWx3`` uint8 RGB images.
+FloatArray = NDArray[np.float64]
+ImageArray = NDArray[np.uint8]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -103,7 +108,7 @@ class EmbodimentSpec:
     def camera_names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.cameras)
 
-    def workspace_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def workspace_box(self) -> tuple[FloatArray, FloatArray] | None:
         """The workspace box as ``(low, high)`` arrays (an unset corner is ∓inf), or ``None``."""
         if self.workspace_low is None and self.workspace_high is None:
             return None
@@ -200,11 +205,11 @@ class Progress:
 class ArmState:
     """Proprioception of one arm."""
 
-    joints: np.ndarray
+    joints: FloatArray
     """Joint positions (radians), root to tip, the arm's ``joint_names`` order."""
     gripper: float
     """The previous normalised gripper command (not the measured aperture)."""
-    ee_pose: np.ndarray
+    ee_pose: FloatArray
     """Controlled-frame pose ``[x, y, z, qw, qx, qy, qz]``, world frame."""
 
 
@@ -240,7 +245,7 @@ class Observation:
 
     step: int
     state: RobotState
-    images: Mapping[str, np.ndarray] = field(default_factory=dict)
+    images: Mapping[str, ImageArray] = field(default_factory=dict)
 
     @property
     def has_images(self) -> bool:
@@ -256,8 +261,8 @@ class CameraCalibration:
     """
 
     camera: str
-    intrinsics: np.ndarray
-    camera_to_world: np.ndarray
+    intrinsics: FloatArray
+    camera_to_world: FloatArray
     width: int
     height: int
 
@@ -282,7 +287,7 @@ class ActCall:
 class ActionChunk:
     """A validated ``act`` call: ``H x d_a`` increments and the execution note."""
 
-    rows: np.ndarray
+    rows: FloatArray
     note: str
     call_id: str = ""
 
@@ -291,7 +296,7 @@ class ActionChunk:
 class ArmCommand:
     """The absolute target of one arm for one step."""
 
-    pose: np.ndarray
+    pose: FloatArray
     """``[x, y, z, qw, qx, qy, qz]``, world frame, normalised quaternion."""
     gripper: float
 
@@ -300,12 +305,12 @@ class ArmCommand:
 class IKResult:
     """Outcome of one inverse-kinematics solve for one arm."""
 
-    q: np.ndarray
+    q: FloatArray
     success: bool
     position_error_m: float
     rotation_error_rad: float
     iterations: int = 0
-    reached_pose: np.ndarray | None = None
+    reached_pose: FloatArray | None = None
     """The tip pose at ``q`` (``[x, y, z, qw, qx, qy, qz]``): the closest the solve got to the target."""
 
 

@@ -13,15 +13,17 @@ from pathlib import Path
 from typing import Any
 
 from roboicl_core import hookimpl
+from tests.support import REPO, fake_distribution
 
-TESTS = Path(__file__).resolve().parent
-CONF = TESTS / "toy_conf"
+#: The directory the entry point imports ``tests.support.toy_plugin`` from: the repository root.
+ROOT = REPO
+CONF = Path(__file__).resolve().parent / "toy_conf"
 DIST = "roboicl-toy-arm"
-ENTRY_POINTS = {"toy_arm": "toy_plugin"}
+ENTRY_POINTS = {"toy_arm": "tests.support.toy_plugin"}
 
 
 def make_toy_arm(**options: Any) -> Any:
-    from toy_arm import ToyArm  # mujoco is imported when an embodiment is built, not at discovery
+    from tests.support.toy_arm import ToyArm  # mujoco is imported when an embodiment is built, not at discovery
 
     arm = ToyArm()
     if "ik_iterations" in options:
@@ -33,7 +35,7 @@ def make_toy_arm(**options: Any) -> Any:
 
 @hookimpl
 def roboicl_register(registrar):
-    from toy_arm import REACH_TASK
+    from tests.support.toy_arm import REACH_TASK
 
     registrar.embodiment("toy_arm", make_toy_arm)
     registrar.task(REACH_TASK)
@@ -45,9 +47,7 @@ def roboicl_config_searchpath():
 
 
 def toy_site(root: Path) -> Path:
-    """A site directory holding the toy plugin's dist-info (put it and ``tests/`` on the path)."""
-    from conftest import fake_distribution
-
+    """A site directory holding the toy plugin's dist-info (put it and ``ROOT`` on the path)."""
     site = Path(root) / "site-toy"
     if not (site / f"{DIST.replace('-', '_')}-0.1.0.dist-info").exists():
         fake_distribution(site, DIST, ENTRY_POINTS)
@@ -59,7 +59,7 @@ def toy_env(root: Path, **extra: str) -> dict[str, str]:
     site = toy_site(root)
     env = dict(os.environ)
     env.update(
-        PYTHONPATH=os.pathsep.join([str(site), str(TESTS), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+        PYTHONPATH=os.pathsep.join([str(site), str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
         ROBOICL_DISABLE_PLUGIN_AUTOLOAD="0",
         ROBOICL_DEMO_STORE=str(Path(root) / "demos"),
         MUJOCO_GL=env.get("MUJOCO_GL", "egl"),
