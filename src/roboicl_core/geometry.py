@@ -13,7 +13,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-ArrayLike = Sequence[float] | np.ndarray
+from .types import FloatArray
+
+ArrayLike = Sequence[float] | FloatArray
 
 #: Below this rotation angle the exponential uses ``[1, r/2]`` (then normalises), as the reference does.
 SMALL_ANGLE_RAD = 1e-10
@@ -22,19 +24,19 @@ SMALL_ANGLE_RAD = 1e-10
 QUAT_NORM_TOLERANCE = 0.05
 
 
-def _norm(v: np.ndarray) -> float:
+def _norm(v: FloatArray) -> float:
     """Euclidean norm of a real vector: ``sqrt(v . v)``, what ``np.linalg.norm`` computes, without its dispatch."""
     return math.sqrt(float(v.dot(v)))
 
 
-def _vec(values: ArrayLike, n: int, what: str) -> np.ndarray:
+def _vec(values: ArrayLike, n: int, what: str) -> FloatArray:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.shape != (n,):
         raise ValueError(f"{what} needs {n} numbers, got {arr.size}")
     return arr
 
 
-def quat_mul(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+def quat_mul(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Hamilton product ``a ⊗ b`` (apply ``b`` first, then ``a``)."""
     aw, ax, ay, az = _vec(a, 4, "quaternion")
     bw, bx, by, bz = _vec(b, 4, "quaternion")
@@ -48,13 +50,13 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     )
 
 
-def quat_conj(q: ArrayLike) -> np.ndarray:
+def quat_conj(q: ArrayLike) -> FloatArray:
     """The conjugate (the inverse of a unit quaternion)."""
     w, x, y, z = _vec(q, 4, "quaternion")
     return np.array([w, -x, -y, -z])
 
 
-def quat_normalize(q: ArrayLike) -> np.ndarray:
+def quat_normalize(q: ArrayLike) -> FloatArray:
     """``q / |q|``; a zero or non-finite quaternion raises ``ValueError``."""
     q = _vec(q, 4, "quaternion")
     n = _norm(q)
@@ -63,7 +65,7 @@ def quat_normalize(q: ArrayLike) -> np.ndarray:
     return q / n
 
 
-def quat_from_rotvec(r: ArrayLike) -> np.ndarray:
+def quat_from_rotvec(r: ArrayLike) -> FloatArray:
     """Unit quaternion of rotation vector ``r`` (axis * angle)."""
     r = _vec(r, 3, "rotation vector")
     theta = _norm(r)
@@ -73,7 +75,7 @@ def quat_from_rotvec(r: ArrayLike) -> np.ndarray:
     return np.concatenate(([math.cos(0.5 * theta)], s * r))
 
 
-def rotvec_from_quat(q: ArrayLike) -> np.ndarray:
+def rotvec_from_quat(q: ArrayLike) -> FloatArray:
     """Rotation vector of ``q`` with angle in ``[0, π]`` (``q`` and ``-q`` give the same answer)."""
     q = quat_normalize(q)
     if q[0] < 0.0:
@@ -87,7 +89,7 @@ def rotvec_from_quat(q: ArrayLike) -> np.ndarray:
     return v * (angle / s)
 
 
-def quat_to_mat(q: ArrayLike) -> np.ndarray:
+def quat_to_mat(q: ArrayLike) -> FloatArray:
     """3x3 rotation matrix of ``q`` (normalised first)."""
     w, x, y, z = quat_normalize(q)
     return np.array(
@@ -99,12 +101,13 @@ def quat_to_mat(q: ArrayLike) -> np.ndarray:
     )
 
 
-def mat_to_quat(R: np.ndarray) -> np.ndarray:
+def mat_to_quat(R: FloatArray) -> FloatArray:
     """Unit quaternion (``w >= 0``) of a 3x3 rotation matrix (Shepperd's method, stable near 180°)."""
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
     tr = R[0, 0] + R[1, 1] + R[2, 2]
+    q: ArrayLike
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
         q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
@@ -121,7 +124,7 @@ def mat_to_quat(R: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0.0 else q
 
 
-def rotvec_between(q_target: ArrayLike, q_prev: ArrayLike) -> np.ndarray:
+def rotvec_between(q_target: ArrayLike, q_prev: ArrayLike) -> FloatArray:
     """World-frame rotation vector taking ``q_prev`` to ``q_target``: rotvec of ``R(q_t) R(q_prev)^-1``."""
     return rotvec_from_quat(quat_mul(quat_normalize(q_target), quat_conj(quat_normalize(q_prev))))
 
@@ -136,7 +139,7 @@ def orientation_error(q1: ArrayLike, q2: ArrayLike) -> float:
     return 2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))) / denom))
 
 
-def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> np.ndarray:
+def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> FloatArray:
     """Apply one world-frame increment ``[dx, dy, dz, rx, ry, rz]`` to a pose.
 
     ``p += d`` and ``q = exp(r) ⊗ q``. The product is renormalised; a quaternion whose norm is off
@@ -155,7 +158,7 @@ def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> np.ndarray:
     return np.concatenate((pose[:3] + delta[:3], q / n))
 
 
-def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> np.ndarray:
+def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> FloatArray:
     """The increment that ``accumulate_pose`` turns ``pose_from`` into ``pose_to`` with."""
     a = _vec(pose_from, 7, "pose")
     b = _vec(pose_to, 7, "pose")
@@ -163,7 +166,7 @@ def pose_delta(pose_from: ArrayLike, pose_to: ArrayLike) -> np.ndarray:
 
 
 def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
-                  max_rotation: float) -> tuple[np.ndarray, bool]:
+                  max_rotation: float) -> tuple[FloatArray, bool]:
     """One step from ``pose`` towards ``goal``: the ``pose_delta``, its translation and rotation
     each scaled down to their bound, and whether this step arrives (both parts within bound)."""
     d = pose_delta(pose, goal)
@@ -176,7 +179,7 @@ def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
     return d, dist <= max_translation and angle <= max_rotation
 
 
-def wrap_angle(x: ArrayLike) -> np.ndarray:
+def wrap_angle(x: ArrayLike) -> FloatArray:
     """Angles wrapped to ``[-π, π)`` (for differences of periodic joints)."""
     return (np.asarray(x, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
 

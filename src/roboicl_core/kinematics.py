@@ -21,9 +21,10 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
-from .geometry import mat_to_quat, quat_normalize, quat_to_mat
-from .types import IKResult
+from .geometry import ArrayLike, mat_to_quat, quat_normalize, quat_to_mat
+from .types import FloatArray, IKResult
 
 # MuJoCo joint type codes (mjtJoint); spelled out because the core never imports mujoco.
 _MJ_FREE, _MJ_BALL, _MJ_SLIDE, _MJ_HINGE = 0, 1, 2, 3
@@ -37,7 +38,7 @@ MAX_ITERATIONS = 20
 _TIP_FRAME = "roboicl_tip"
 
 
-def _se3(quat_wxyz: Sequence[float], pos: Sequence[float]) -> pin.SE3:
+def _se3(quat_wxyz: ArrayLike, pos: ArrayLike) -> pin.SE3:
     return pin.SE3(quat_to_mat(quat_wxyz), np.asarray(pos, dtype=float))
 
 
@@ -54,9 +55,9 @@ class KinematicChain:
         frame_id: int,
         joint_names: Sequence[str],
         *,
-        q_offset: Sequence[float] | None = None,
-        lower: Sequence[float] | None = None,
-        upper: Sequence[float] | None = None,
+        q_offset: ArrayLike | None = None,
+        lower: ArrayLike | None = None,
+        upper: ArrayLike | None = None,
         periodic: Sequence[bool] | None = None,
         success_position_m: float = DEFAULT_SUCCESS_POSITION_M,
         success_rotation_rad: float = DEFAULT_SUCCESS_ROTATION_RAD,
@@ -76,21 +77,21 @@ class KinematicChain:
         if missing:
             raise ValueError(f"joints {missing} are not in the kinematic chain {pin_names}")
         # _order[k] = index (in joint_names order) of the k-th pinocchio coordinate.
-        self._order = np.array([self.joint_names.index(n) for n in pin_names], dtype=int)
-        self._q_offset = (
+        self._order: NDArray[np.int_] = np.array([self.joint_names.index(n) for n in pin_names], dtype=int)
+        self._q_offset: FloatArray = (
             np.zeros(self.nq) if q_offset is None else np.asarray(q_offset, dtype=float).copy()
         )
-        self.lower = (
+        self.lower: FloatArray = (
             model.lowerPositionLimit[np.argsort(self._order)] + self._q_offset
             if lower is None
             else np.asarray(lower, dtype=float).copy()
         )
-        self.upper = (
+        self.upper: FloatArray = (
             model.upperPositionLimit[np.argsort(self._order)] + self._q_offset
             if upper is None
             else np.asarray(upper, dtype=float).copy()
         )
-        self.periodic = (
+        self.periodic: NDArray[np.bool_] = (
             np.zeros(self.nq, dtype=bool) if periodic is None else np.asarray(periodic, dtype=bool)
         )
         """Joints without limits whose differences wrap at 2π (continuity checks use it)."""
@@ -219,7 +220,7 @@ class KinematicChain:
         cls,
         path: str,
         tip_frame: str,
-        base_pose: Sequence[float] | None = None,
+        base_pose: ArrayLike | None = None,
         joint_names: Sequence[str] | None = None,
         **kwargs: Any,
     ) -> KinematicChain:
@@ -274,39 +275,39 @@ class KinematicChain:
     # Kinematics
     # ---------------------------------------------------------------------------------------------
 
-    def _to_pin(self, q: Sequence[float]) -> np.ndarray:
+    def _to_pin(self, q: ArrayLike) -> FloatArray:
         q = np.asarray(q, dtype=float).reshape(-1)
         if q.shape != (self.nq,):
             raise ValueError(f"joint vector needs {self.nq} numbers {self.joint_names}, got {q.size}")
         return (q - self._q_offset)[self._order]
 
-    def _from_pin(self, qp: np.ndarray) -> np.ndarray:
+    def _from_pin(self, qp: FloatArray) -> FloatArray:
         q = np.empty(self.nq)
         q[self._order] = qp
         return q + self._q_offset
 
-    def _placement(self, qp: np.ndarray) -> pin.SE3:
+    def _placement(self, qp: FloatArray) -> pin.SE3:
         pin.forwardKinematics(self.model, self.data, qp)
         return pin.updateFramePlacement(self.model, self.data, self.frame_id)
 
-    def fk(self, q: Sequence[float]) -> np.ndarray:
+    def fk(self, q: ArrayLike) -> FloatArray:
         """World pose ``[x, y, z, qw, qx, qy, qz]`` of the tip at joint positions ``q``."""
         M = self._placement(self._to_pin(q))
         return np.concatenate((M.translation, mat_to_quat(M.rotation)))
 
-    def clip(self, q: Sequence[float]) -> np.ndarray:
+    def clip(self, q: ArrayLike) -> FloatArray:
         """``q`` clipped to the joint limits."""
         return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
 
     def solve(
         self,
-        target_pose7: Sequence[float],
-        q_seed: Sequence[float],
+        target_pose7: ArrayLike,
+        q_seed: ArrayLike,
         iterations: int = MAX_ITERATIONS,
         damping: float = 1e-2,
         tol_pos: float = 1e-4,
         tol_rot: float = 1e-3,
-        posture: Sequence[float] | None = None,
+        posture: ArrayLike | None = None,
         posture_gain: float = 0.05,
     ) -> IKResult:
         """Damped least squares towards a world pose, from ``q_seed``, within the joint limits.
@@ -344,7 +345,7 @@ class KinematicChain:
             rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
         model, data, fid = self.model, self.data, self.frame_id
 
-        def look(qp: np.ndarray) -> tuple[np.ndarray, float, float, float, pin.SE3]:
+        def look(qp: FloatArray) -> tuple[FloatArray, float, float, float, pin.SE3]:
             pin.computeJointJacobians(model, data, qp)
             M = pin.updateFramePlacement(model, data, fid)
             e = np.empty(6)
