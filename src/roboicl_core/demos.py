@@ -14,9 +14,10 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .geometry import accumulate_pose, pose_delta
 from .grammar import act_arguments, command_json, ledger_sha256, tracking_json
@@ -27,6 +28,7 @@ from .types import (
     CameraCalibration,
     EmbodimentSpec,
     ExecutionReceipt,
+    FloatArray,
     RobotState,
     TrajectoryGap,
 )
@@ -63,7 +65,7 @@ class Trajectory:
     task: str
     embodiment: str
     states: list[RobotState]
-    actions: np.ndarray
+    actions: FloatArray
     targets: list[dict[str, ArmCommand]] | None = None
     """Absolute commanded targets (N−1), when the recorder kept them; provenance only."""
     frames: dict[str, list[bytes]] = field(default_factory=dict)
@@ -211,7 +213,7 @@ class TrainBundle:
             yield from episode.records
 
 
-def _row_contract(rows: np.ndarray, spec: EmbodimentSpec, where: str, start: int) -> None:
+def _row_contract(rows: FloatArray, spec: EmbodimentSpec, where: str, start: int) -> None:
     """Selected rows must pass the LIVE numeric contract too (finite, grippers in [0, 1])."""
     if not np.all(np.isfinite(rows)):
         f = start + int(np.flatnonzero(~np.all(np.isfinite(rows), axis=1))[0])
@@ -228,11 +230,11 @@ def _row_contract(rows: np.ndarray, spec: EmbodimentSpec, where: str, start: int
 
 
 def _synthetic_receipt(
-    spec: EmbodimentSpec, rows: np.ndarray, start_state: RobotState, result_state: RobotState,
+    spec: EmbodimentSpec, rows: FloatArray, start_state: RobotState, result_state: RobotState,
     start: int, horizon: int,
 ) -> dict[str, Any]:
     poses = {arm.name: np.asarray(start_state.arms[arm.name].ee_pose, dtype=float) for arm in spec.arms}
-    ledger = []
+    ledger: list[dict[str, Any]] = []
     commands: dict[str, ArmCommand] = {}
     for i, row in enumerate(rows):
         commands = {}
@@ -259,29 +261,30 @@ def _synthetic_receipt(
     return receipt.to_json()
 
 
-def _target_rows(traj: Trajectory, spec: EmbodimentSpec) -> tuple[np.ndarray, np.ndarray]:
+def _target_rows(traj: Trajectory, spec: EmbodimentSpec) -> tuple[FloatArray, FloatArray]:
     """Rows rebuilt from recorded absolute targets (as the reference harness rebuilds them).
 
     ``first[f]`` moves from the observed pose at ``f`` to target ``f`` (a window's first row);
     ``chain[f]`` moves from target ``f-1`` to target ``f`` (every later row). Accumulating a
     window's rows from its observed start state therefore reproduces the recorded targets.
     """
-    n = len(traj.targets)
+    targets = cast("list[dict[str, ArmCommand]]", traj.targets)  # the callers checked it is set
+    n = len(targets)
     first = np.zeros((n, spec.action_dim))
     chain = np.zeros((n, spec.action_dim))
     for i, arm in enumerate(spec.arms):
         sl = spec.arm_slice(i)
         for f in range(n):
-            target = traj.targets[f][arm.name]
+            target = targets[f][arm.name]
             first[f, sl.start : sl.start + 6] = pose_delta(traj.states[f].arms[arm.name].ee_pose, target.pose)
             if f > 0:
-                prev = traj.targets[f - 1][arm.name].pose
+                prev = targets[f - 1][arm.name].pose
                 chain[f, sl.start : sl.start + 6] = pose_delta(prev, target.pose)
             first[f, sl.start + 6] = chain[f, sl.start + 6] = target.gripper
     return first, chain
 
 
-def window_rows(traj: Trajectory, spec: EmbodimentSpec, start: int, horizon: int) -> np.ndarray:
+def window_rows(traj: Trajectory, spec: EmbodimentSpec, start: int, horizon: int) -> FloatArray:
     """The ``horizon`` action rows of the window at ``start``, unrounded and never clipped."""
     if traj.targets is None:
         return np.asarray(traj.actions, dtype=float)[start : start + horizon]
@@ -289,7 +292,7 @@ def window_rows(traj: Trajectory, spec: EmbodimentSpec, start: int, horizon: int
     return np.concatenate([first[start : start + 1], chain[start + 1 : start + horizon]])
 
 
-def window_valid_mask(traj: Trajectory, spec: EmbodimentSpec, horizon: int) -> np.ndarray:
+def window_valid_mask(traj: Trajectory, spec: EmbodimentSpec, horizon: int) -> NDArray[np.bool_]:
     """Valid starts ``0..N−1−H``, judged on the rows each window would really carry."""
     if traj.targets is None:
         return valid_starts(traj.actions, spec, horizon)
@@ -301,7 +304,7 @@ def window_valid_mask(traj: Trajectory, spec: EmbodimentSpec, horizon: int) -> n
     if n_starts <= 0:
         return np.zeros(0, dtype=bool)
     starts = np.arange(n_starts)
-    inner_ok = (bad[starts + horizon] - bad[starts + 1]) == 0
+    inner_ok: NDArray[np.bool_] = (bad[starts + horizon] - bad[starts + 1]) == 0
     return valid_rows(first, spec)[:n_starts] & inner_ok
 
 

@@ -25,6 +25,7 @@ from .types import (
     CameraCalibration,
     EmbodimentSpec,
     Exchange,
+    FloatArray,
     Interaction,
     RobotState,
     TaskSpec,
@@ -155,7 +156,7 @@ def observation_end(step: int) -> str:
     return f'<OBSERVATION_END step="{int(step)}"/>'
 
 
-def _matrix(m: np.ndarray, ndigits: int) -> list[list[float]]:
+def _matrix(m: FloatArray, ndigits: int) -> list[list[float]]:
     return [[_num(v, ndigits) for v in row] for row in np.asarray(m, dtype=float)]
 
 

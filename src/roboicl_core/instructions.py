@@ -181,6 +181,8 @@ def _calibration_rule(spec: EmbodimentSpec, calibration: CameraCalibration | Non
 
 def _workspace_rule(spec: EmbodimentSpec) -> list[str]:
     """The workspace box sentence (nothing when the embodiment has no box): the executor's own numbers."""
+    lo: tuple[float | None, ...] | None
+    hi: tuple[float | None, ...] | None
     lo, hi = spec.workspace_low, spec.workspace_high
     if lo is None and hi is None:
         return []

@@ -240,7 +240,7 @@ class NoMemorySelector:
         return 1
 
 
-def _factory(cls: type) -> Callable[..., MemorySelector]:
+def _factory(cls: type[MemorySelector]) -> Callable[..., MemorySelector]:
     """``cls`` as a registered factory: its options are its constructor's (``options.check_options``)."""
 
     def make(**options: Any) -> MemorySelector:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .grammar import MAX_NOTE_CHARS, row_layout
-from .types import ARM_ACTION_WIDTH, ActionChunk, EmbodimentSpec, InvalidActionReceipt
+from .types import ARM_ACTION_WIDTH, ActionChunk, EmbodimentSpec, FloatArray, InvalidActionReceipt
 
 #: Arguments longer than this are refused unparsed; a 25 x 14 chunk with a full note is ~12k characters.
 MAX_ARGUMENT_CHARS = 1_000_000
@@ -161,7 +161,7 @@ def _note(note: Any) -> str:
     return note
 
 
-def _rows(actions: Any, spec: EmbodimentSpec, horizon: int, shape: str) -> np.ndarray:
+def _rows(actions: Any, spec: EmbodimentSpec, horizon: int, shape: str) -> FloatArray:
     """The ``H x d_a`` matrix of finite numbers ``actions`` holds."""
     d_a = spec.action_dim
     if not isinstance(actions, list):
@@ -193,7 +193,7 @@ def _rows(actions: Any, spec: EmbodimentSpec, horizon: int, shape: str) -> np.nd
     return rows
 
 
-def _check_bounds(rows: np.ndarray, spec: EmbodimentSpec) -> None:
+def _check_bounds(rows: FloatArray, spec: EmbodimentSpec) -> None:
     """Grippers in [0, 1] and each arm's per-row translation and rotation norms within the spec's bounds."""
     problems: list[str] = []
     t_bound, r_bound = spec.max_translation_m, spec.max_rotation_rad

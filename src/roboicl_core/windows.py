@@ -21,8 +21,9 @@ from collections.abc import Sequence
 from fractions import Fraction
 
 import numpy as np
+from numpy.typing import NDArray
 
-from .types import EmbodimentSpec
+from .types import EmbodimentSpec, FloatArray
 from .validation import BOUND_TOLERANCE  # the LIVE validator's tolerance on the norm bounds
 
 
@@ -30,7 +31,7 @@ class WindowSelectionError(ValueError):
     """No valid set of demonstration windows exists for the given numbers."""
 
 
-def valid_rows(actions: np.ndarray, spec: EmbodimentSpec) -> np.ndarray:
+def valid_rows(actions: FloatArray, spec: EmbodimentSpec) -> NDArray[np.bool_]:
     """Per row: every arm's translation and rotation-vector norms are inside the step bounds."""
     acts = np.asarray(actions, dtype=float)
     if acts.ndim != 2 or acts.shape[1] != spec.action_dim:
@@ -45,17 +46,18 @@ def valid_rows(actions: np.ndarray, spec: EmbodimentSpec) -> np.ndarray:
     return ok
 
 
-def valid_starts(actions: np.ndarray, spec: EmbodimentSpec, horizon: int) -> np.ndarray:
+def valid_starts(actions: FloatArray, spec: EmbodimentSpec, horizon: int) -> NDArray[np.bool_]:
     """Boolean mask over starts ``0..N−1−H``: every row of window ``[s, s+H)`` is within bounds."""
     ok = valid_rows(actions, spec)
     n_rows = len(ok)
     if horizon < 1 or n_rows < horizon:
         return np.zeros(max(0, n_rows - horizon + 1), dtype=bool)
     bad = np.concatenate([[0], np.cumsum(~ok)])
-    return (bad[horizon:] - bad[:-horizon]) == 0
+    clean: NDArray[np.bool_] = (bad[horizon:] - bad[:-horizon]) == 0
+    return clean
 
 
-def _check_mask(valid: Sequence[bool] | np.ndarray | None, last: int) -> np.ndarray:
+def _check_mask(valid: Sequence[bool] | NDArray[np.bool_] | None, last: int) -> NDArray[np.bool_]:
     if valid is None:
         return np.ones(last + 1, dtype=bool)
     mask = np.asarray(valid, dtype=bool)
@@ -89,7 +91,7 @@ def uniform_targets(last: int, count: int) -> list[int]:
     return [round(Fraction(i * last, count - 1)) for i in range(count)]
 
 
-def _nearest_valid(mask: np.ndarray, lo: int, hi: int, target: int) -> int | None:
+def _nearest_valid(mask: NDArray[np.bool_], lo: int, hi: int, target: int) -> int | None:
     """The valid start in ``[lo, hi]`` nearest ``target``; distance ties go to the earlier frame."""
     if lo > hi:
         return None
@@ -101,7 +103,7 @@ def _nearest_valid(mask: np.ndarray, lo: int, hi: int, target: int) -> int | Non
     return int(idx[int(np.argmin(dist))])
 
 
-def _greedy(mask: np.ndarray, last: int, horizon: int, targets: Sequence[int], what: str) -> list[int]:
+def _greedy(mask: NDArray[np.bool_], last: int, horizon: int, targets: Sequence[int], what: str) -> list[int]:
     count = len(targets)
     if not mask[0]:
         raise WindowSelectionError(
@@ -130,7 +132,7 @@ def _greedy(mask: np.ndarray, last: int, horizon: int, targets: Sequence[int], w
 
 
 def select_windows(
-    num_frames: int, horizon: int, count: int = 12, valid: Sequence[bool] | np.ndarray | None = None
+    num_frames: int, horizon: int, count: int = 12, valid: Sequence[bool] | NDArray[np.bool_] | None = None
 ) -> list[int]:
     """The paper's main rule: J starts from 0 to N−1−H near uniform targets (see module docstring).
 
@@ -142,7 +144,7 @@ def select_windows(
 
 
 def select_windows_terminal_fallback(
-    num_frames: int, horizon: int, count: int = 12, valid: Sequence[bool] | np.ndarray | None = None
+    num_frames: int, horizon: int, count: int = 12, valid: Sequence[bool] | NDArray[np.bool_] | None = None
 ) -> list[int]:
     """The main rule with the final start moved to the latest valid start at or before N−1−H.
 
@@ -167,7 +169,7 @@ def select_windows_terminal_fallback(
     return _greedy(mask[: final + 1], final, horizon, uniform_targets(final, count), "terminal fallback: ")
 
 
-def gripper_events(grippers: np.ndarray, threshold: float = 0.5) -> list[int]:
+def gripper_events(grippers: FloatArray, threshold: float = 0.5) -> list[int]:
     """Rows where any arm's gripper command crosses ``threshold`` (open ↔ closed).
 
     Binarising at the threshold treats a scripted 1→0 step and a teleoperated ramp alike.
@@ -181,10 +183,10 @@ def gripper_events(grippers: np.ndarray, threshold: float = 0.5) -> list[int]:
 
 
 def select_windows_gripper_events(
-    grippers: np.ndarray,
+    grippers: FloatArray,
     horizon: int,
     count: int = 5,
-    valid: Sequence[bool] | np.ndarray | None = None,
+    valid: Sequence[bool] | NDArray[np.bool_] | None = None,
     *,
     threshold: float = 0.5,
 ) -> list[int]:
