@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .types import EmbodimentSpec, Observation
+from .types import EmbodimentSpec, ImageArray, Observation
 
 JPEG_QUALITY = 90
 #: cv2's IMWRITE_JPEG_SAMPLING_FACTOR value for 4:4:4 (no chroma subsampling): 1x1 for Y, Cb, Cr.
@@ -47,7 +47,7 @@ class ImageShapeError(ValueError):
     """A camera image whose shape does not match the embodiment's camera spec."""
 
 
-def mosaic(images: Mapping[str, np.ndarray], spec: EmbodimentSpec) -> np.ndarray:
+def mosaic(images: Mapping[str, ImageArray], spec: EmbodimentSpec) -> ImageArray:
     """Cameras joined left to right in ``spec.cameras`` order (a ``H x sum(W) x 3`` uint8 array).
 
     The bimanual arms give a 1920x480 triptych (left wrist | head | right wrist), the Franka a
@@ -117,7 +117,7 @@ def _cv2_supports_444() -> bool:
     return _CV2_444
 
 
-def encode_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+def encode_jpeg(rgb: ImageArray, quality: int = JPEG_QUALITY) -> bytes:
     """Baseline JPEG of an ``HxWx3`` uint8 RGB array, 4:4:4 chroma (no subsampling)."""
     rgb = np.ascontiguousarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -132,7 +132,8 @@ def encode_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
         )
         if not done:
             raise RuntimeError("OpenCV failed to encode a JPEG")
-        return buf.tobytes()
+        jpeg: bytes = buf.tobytes()
+        return jpeg
     # Fallback for OpenCV builds without the sampling flag: Pillow's subsampling=0 is 4:4:4.
     import io
 
@@ -143,13 +144,14 @@ def encode_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return out.getvalue()
 
 
-def decode_jpeg(data: bytes) -> np.ndarray:
+def decode_jpeg(data: bytes) -> ImageArray:
     """``HxWx3`` uint8 RGB pixels of a JPEG."""
     cv2 = _cv2()
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ValueError(f"not a decodable JPEG ({len(data)} bytes)")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb: ImageArray = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 def jpeg_info(data: bytes) -> tuple[int, int, tuple[tuple[int, int], ...]]:
@@ -179,7 +181,7 @@ def jpeg_info(data: bytes) -> tuple[int, int, tuple[tuple[int, int], ...]]:
     raise ValueError("JPEG has no SOF marker")
 
 
-def pixel_key(images: Mapping[str, np.ndarray], spec: EmbodimentSpec, quality: int) -> str:
+def pixel_key(images: Mapping[str, ImageArray], spec: EmbodimentSpec, quality: int) -> str:
     """SHA-256 content key over the raw pixels of every camera, in mosaic order."""
     h = hashlib.sha256()
     h.update(f"q{quality}".encode())
@@ -207,14 +209,14 @@ class ImageCache:
         self.quality = int(quality)
         self.max_entries = int(max_entries)
         self._by_content: OrderedDict[str, EncodedImage] = OrderedDict()
-        self._by_identity: dict[int, tuple[weakref.ref, str, EncodedImage]] = {}
+        self._by_identity: dict[int, tuple[weakref.ref[Observation], str, EncodedImage]] = {}
         self.hits = 0
         self.misses = 0
 
     def __len__(self) -> int:
         return len(self._by_content)
 
-    def encode(self, images: Mapping[str, np.ndarray], spec: EmbodimentSpec) -> EncodedImage:
+    def encode(self, images: Mapping[str, ImageArray], spec: EmbodimentSpec) -> EncodedImage:
         """The mosaic of ``images`` as a JPEG, encoded once per distinct pixel content."""
         key = pixel_key(images, spec, self.quality)
         found = self._by_content.get(key)
@@ -244,11 +246,11 @@ class ImageCache:
                 f"points need observe(render=True)."
             )
         encoded = self.encode(observation.images, spec)
-        ref = weakref.ref(observation, lambda r, oid=oid: self._forget(oid, r))
+        ref = weakref.ref(observation, lambda r: self._forget(oid, r))
         self._by_identity[oid] = (ref, spec.name, encoded)
         return encoded
 
-    def _forget(self, oid: int, ref: weakref.ref) -> None:
+    def _forget(self, oid: int, ref: weakref.ref[Observation]) -> None:
         memo = self._by_identity.get(oid)
         if memo is not None and memo[0] is ref:
             del self._by_identity[oid]

@@ -190,7 +190,7 @@ class Request:
         cacheable, total = self.token_estimate()
         return cacheable / total if total else 0.0
 
-    def to_json(self, blob_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    def to_json(self, blob_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
         """The request as JSON with images as ``{"sha256", "bytes"}``; blobs written once to ``blob_dir``."""
         if blob_dir is not None:
             write_blobs(self.images(), blob_dir)
@@ -209,7 +209,7 @@ class Request:
         }
 
 
-def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike) -> int:
+def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str]) -> int:
     """Write each image as ``<sha256>.jpg`` unless present (atomic rename); returns files written."""
     root = Path(blob_dir)
     root.mkdir(parents=True, exist_ok=True)
@@ -380,7 +380,7 @@ class RequestBuilder:
         self.stable_prefix_hash = hashlib.sha256(
             json.dumps(canonical, sort_keys=True, separators=(",", ":"), default=str).encode()
         ).hexdigest()
-        self._obs_memo: dict[int, tuple[weakref.ref, UserMessage]] = {}
+        self._obs_memo: dict[int, tuple[weakref.ref[Observation], UserMessage]] = {}
 
     # ---- fixed prefix --------------------------------------------------------------------------
 
@@ -463,11 +463,11 @@ class RequestBuilder:
             return memo[1]
         image = self.image_cache.encode_observation(obs, self.spec)
         msg = live_observation_message(obs.step, obs.state, self.spec, image)
-        ref = weakref.ref(obs, lambda r, oid=oid: self._forget(oid, r))
+        ref = weakref.ref(obs, lambda r: self._forget(oid, r))
         self._obs_memo[oid] = (ref, msg)
         return msg
 
-    def _forget(self, oid: int, ref: weakref.ref) -> None:
+    def _forget(self, oid: int, ref: weakref.ref[Observation]) -> None:
         memo = self._obs_memo.get(oid)
         if memo is not None and memo[0] is ref:
             del self._obs_memo[oid]
