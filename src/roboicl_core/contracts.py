@@ -10,11 +10,10 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
-import numpy as np
-
 from .types import (
     CameraCalibration,
     EmbodimentSpec,
+    FloatArray,
     GateJudgment,
     IKResult,
     Interaction,
@@ -33,7 +32,7 @@ class Expert(Protocol):
     def reset(self) -> None:
         """Forget any plan state; called after every environment reset."""
 
-    def plan(self, horizon: int) -> np.ndarray:
+    def plan(self, horizon: int) -> FloatArray:
         """The next ``horizon x d_a`` rows of world-frame increments and gripper targets."""
 
 
@@ -52,15 +51,15 @@ class Embodiment(Protocol):
     def observe(self, render: bool = True) -> Observation:
         """The current observation; images only when ``render`` (decision points)."""
 
-    def joint_state(self) -> dict[str, np.ndarray]:
+    def joint_state(self) -> dict[str, FloatArray]:
         """Observed arm joint positions keyed by arm name."""
 
     def solve_ik(
-        self, targets: Mapping[str, np.ndarray], seed_q: Mapping[str, np.ndarray]
+        self, targets: Mapping[str, FloatArray], seed_q: Mapping[str, FloatArray]
     ) -> dict[str, IKResult]:
         """Joint targets for per-arm EE pose targets ``[x,y,z,qw,qx,qy,qz]``, seeded from ``seed_q``."""
 
-    def apply(self, joint_targets: Mapping[str, np.ndarray], grippers: Mapping[str, float]) -> None:
+    def apply(self, joint_targets: Mapping[str, FloatArray], grippers: Mapping[str, float]) -> None:
         """Execute one control step towards the joint targets and gripper targets."""
 
     def calibration(self) -> dict[str, CameraCalibration]:
@@ -243,9 +242,9 @@ class GateContext:
     latest_tracking: Mapping[str, Any]
     controller_events: Sequence[Mapping[str, Any]]
     execution_note: str
-    remaining_rows: np.ndarray
+    remaining_rows: FloatArray
     segment_length: int
-    executed_rows: np.ndarray
+    executed_rows: FloatArray
     step: int
     step_limit: int
     extra: dict[str, Any] = field(default_factory=dict)

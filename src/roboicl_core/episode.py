@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 from .budget import Budget
-from .contracts import Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
+from .contracts import ActContext, Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
 from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
 from .gates import NoGate
 from .horizon import resolve_horizon
@@ -52,7 +52,7 @@ class EpisodeRecorder(Protocol):
     def describe(self, spec: Any, horizon: int, plan_rows: int, step_limit: int) -> None: ...
     def request(self, index: int, request: Request) -> None: ...
     def reply(self, index: int, reply: ModelReply) -> None: ...
-    def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None: ...
+    def receipt(self, index: int, receipt: Mapping[str, Any], kind: str) -> None: ...
     def decision_frame(self, observation: Observation) -> None: ...
     def step(self, step: int, progress: Progress) -> None: ...
 
@@ -67,7 +67,7 @@ class NullRecorder:
     def reply(self, index: int, reply: ModelReply) -> None:
         pass
 
-    def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None:
+    def receipt(self, index: int, receipt: Mapping[str, Any], kind: str) -> None:
         pass
 
     def decision_frame(self, observation: Observation) -> None:
@@ -262,7 +262,7 @@ class EpisodeLoop:
     def __init__(self, embodiment: Embodiment, task: TaskSpec, layout: int, seed: int, model: ModelBackend,
                  selector: MemorySelector, settings: EpisodeSettings, *, train: Any = None,
                  image_cache: Any = None, recorder: EpisodeRecorder | None = None,
-                 before_act: Callable[[Any, dict], str | None] | None = None, episode_id: str = "",
+                 before_act: Callable[[ActionChunk, ActContext], str | None] | None = None, episode_id: str = "",
                  prefix_check: Callable[[Request, Request], bool] | None = None,
                  gate: Gate | None = None, rate_limit: Any = None) -> None:
         self.t0 = time.perf_counter()

@@ -17,11 +17,12 @@ without limits, whose differences the continuity guard wraps at 2π.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .contracts import ActContext, PeriodicJoints
 from .geometry import accumulate_pose, wrap_angle
@@ -38,6 +39,7 @@ from .types import (
     ArmSpec,
     EmbodimentSpec,
     ExecutionReceipt,
+    FloatArray,
     IKResult,
     Observation,
     RobotState,
@@ -61,7 +63,7 @@ def tracking_residual(
     spec: EmbodimentSpec,
     commands: Mapping[str, ArmCommand],
     state: RobotState,
-    joint_targets: Mapping[str, np.ndarray] | None = None,
+    joint_targets: Mapping[str, FloatArray] | None = None,
 ) -> dict[str, dict[str, float]]:
     """Per arm: distance and rotation angle between the commanded and the observed EE pose.
 
@@ -77,8 +79,8 @@ def tracking_residual(
     return out
 
 
-def _joint_delta(a: np.ndarray, b: np.ndarray, periodic: np.ndarray | None) -> np.ndarray:
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+def _joint_delta(a: FloatArray, b: FloatArray, periodic: NDArray[np.bool_] | None) -> FloatArray:
+    d: FloatArray = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     if periodic is not None and periodic.any():
         d = np.where(periodic, wrap_angle(d), d)
     return d
@@ -127,7 +129,7 @@ class StepRecord:
     step: int
     """The step the robot reached (start + 1 for the first row)."""
     commands: dict[str, ArmCommand]
-    joint_targets: dict[str, np.ndarray]
+    joint_targets: dict[str, FloatArray]
     tracking: dict[str, dict[str, float]]
 
 
@@ -177,9 +179,9 @@ class Executor:
         self.tracking_joint_rad = float(tracking_joint_rad)
         self.before_act = before_act
         declared = (embodiment.periodic_joints or {}) if isinstance(embodiment, PeriodicJoints) else {}
-        self._periodic: dict[str, np.ndarray | None] = {}
+        self._periodic: dict[str, NDArray[np.bool_] | None] = {}
         for arm in spec.arms:
-            mask = declared.get(arm.name)
+            mask: Sequence[bool] | NDArray[np.bool_] | None = declared.get(arm.name)
             if mask is not None:
                 mask = np.asarray(mask, dtype=bool).reshape(-1)
                 if mask.shape != (arm.dof,):
@@ -218,7 +220,7 @@ class Executor:
             return self._result(start, predicted, 0, [], [veto], idle, rejected=True)
 
         poses = {a.name: np.asarray(observation.state.arms[a.name].ee_pose, float) for a in spec.arms}
-        previous: dict[str, np.ndarray] | None = None  # last accepted joint targets
+        previous: dict[str, FloatArray] | None = None  # last accepted joint targets
         steps: list[StepRecord] = []
         events: list[dict[str, Any]] = []
         last_obs = idle
@@ -268,7 +270,7 @@ class Executor:
             rejected=rejected, interrupted=interrupted, terminal=terminal,
         )
 
-    def _rows(self, chunk: ActionChunk) -> np.ndarray:
+    def _rows(self, chunk: ActionChunk) -> FloatArray:
         rows = np.asarray(chunk.rows, dtype=float)
         if rows.ndim != 2 or rows.shape[1] != self.spec.action_dim:
             raise ValueError(f"chunk rows have shape {rows.shape}; the executor needs (n, {self.spec.action_dim}) "
@@ -287,13 +289,13 @@ class Executor:
         text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"
         return {"type": "action_vetoed", "rejected_action_executed": False, "reason": text}
 
-    def _row_commands(self, row: np.ndarray, poses: Mapping[str, np.ndarray]
-                      ) -> tuple[dict[str, ArmCommand], dict[str, float], dict[str, np.ndarray], list[dict[str, Any]]]:
+    def _row_commands(self, row: FloatArray, poses: Mapping[str, FloatArray]
+                      ) -> tuple[dict[str, ArmCommand], dict[str, float], dict[str, FloatArray], list[dict[str, Any]]]:
         """One row's per-arm commands, gripper targets and accumulated poses, or the arms whose target is invalid."""
         commands: dict[str, ArmCommand] = {}
         grippers: dict[str, float] = {}
         bad_targets: list[dict[str, Any]] = []
-        next_poses: dict[str, np.ndarray] = {}
+        next_poses: dict[str, FloatArray] = {}
         for a, arm in enumerate(self.spec.arms):
             block = row[self.spec.arm_slice(a)]
             try:
@@ -309,9 +311,9 @@ class Executor:
             grippers[arm.name] = float(block[6])
         return commands, grippers, next_poses, bad_targets
 
-    def _joint_targets(self, k: int, dispatched: int, row: np.ndarray, poses: Mapping[str, np.ndarray],
-                       commands: Mapping[str, ArmCommand], previous: dict[str, np.ndarray] | None
-                       ) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
+    def _joint_targets(self, k: int, dispatched: int, row: FloatArray, poses: Mapping[str, FloatArray],
+                       commands: Mapping[str, ArmCommand], previous: dict[str, FloatArray] | None
+                       ) -> tuple[dict[str, FloatArray], dict[str, Any] | None]:
         """IK for the row's commands (seeded from the last accepted targets) through the continuity guard.
 
         Returns the joint targets, or the refusal event of row ``k`` (a joint jump names its largest
@@ -376,22 +378,22 @@ class Executor:
     def _check_ik(
         self,
         results: Mapping[str, IKResult],
-        observed: Mapping[str, np.ndarray],
-        seed: Mapping[str, np.ndarray],
-    ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-        targets: dict[str, np.ndarray] = {}
+        observed: Mapping[str, FloatArray],
+        seed: Mapping[str, FloatArray],
+    ) -> tuple[dict[str, FloatArray], list[dict[str, Any]]]:
+        targets: dict[str, FloatArray] = {}
         violations: list[dict[str, Any]] = []
         for arm in self.spec.arms:
             res = results.get(arm.name) if isinstance(results, Mapping) else None
             q, violation = self._arm_target(arm, res, observed[arm.name], seed[arm.name])
             if violation is None:
-                targets[arm.name] = q
+                targets[arm.name] = cast(FloatArray, q)  # _arm_target gives a q whenever no violation
             else:
                 violations.append(violation)
         return targets, violations
 
-    def _arm_target(self, arm: ArmSpec, res: Any, observed: np.ndarray,
-                    seed: np.ndarray) -> tuple[np.ndarray | None, dict[str, Any] | None]:
+    def _arm_target(self, arm: ArmSpec, res: Any, observed: FloatArray,
+                    seed: FloatArray) -> tuple[FloatArray | None, dict[str, Any] | None]:
         """One arm's IK result as ``(joint targets, None)``, or ``(None, the violation)``."""
         limit = float(self.spec.max_joint_step_rad)
         q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
@@ -428,8 +430,8 @@ class Executor:
             }
         return q, None
 
-    def _admissible_scale(self, arm_name: str, pose: np.ndarray, increment: np.ndarray,
-                          observed: Mapping[str, np.ndarray], seed: Mapping[str, np.ndarray]) -> float:
+    def _admissible_scale(self, arm_name: str, pose: FloatArray, increment: FloatArray,
+                          observed: Mapping[str, FloatArray], seed: Mapping[str, FloatArray]) -> float:
         """The largest factor (two decimals, rounded down) by which the refused row's increment
         passes IK and the continuity guard from the same state; 0 when even holding still fails
         (the arm lags its previous target by more than the limit)."""
@@ -475,7 +477,7 @@ class Executor:
         return out
 
     def _over_limits(
-        self, tracking: Mapping[str, Mapping[str, float]], joint_targets: Mapping[str, np.ndarray],
+        self, tracking: Mapping[str, Mapping[str, float]], joint_targets: Mapping[str, FloatArray],
         obs: Observation,
     ) -> bool:
         for arm in self.spec.arms:
@@ -513,7 +515,7 @@ class Executor:
         interrupted: bool = False,
         terminal: bool = False,
     ) -> ExecutionResult:
-        ledger = [{"step": s.step, "command": command_json(self.spec, s.commands)} for s in steps]
+        ledger: list[dict[str, Any]] = [{"step": s.step, "command": command_json(self.spec, s.commands)} for s in steps]
         executed = len(steps)
         receipt = ExecutionReceipt(
             start_step=start,

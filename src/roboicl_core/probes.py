@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .contracts import Embodiment
 from .execution import Executor
 from .types import ActionChunk, TaskSpec
 
@@ -34,7 +35,7 @@ class ProbeResult:
     """Mean EE position tracking residual of the probed arm over the executed rows."""
 
 
-def bound_probe(embodiment, task: TaskSpec, arm: int, axis: int, fraction: float, *, calls: int = 12,
+def bound_probe(embodiment: Embodiment, task: TaskSpec, arm: int, axis: int, fraction: float, *, calls: int = 12,
                 horizon: int = 5, layout: int = 0, seed: int = 0) -> ProbeResult:
     """Send ``calls`` chunks of ``horizon`` rows at ``fraction`` of the bound along ``AXES[axis]``."""
     spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)

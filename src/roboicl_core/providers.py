@@ -221,7 +221,8 @@ def to_anthropic(
     def user_blocks() -> list[dict[str, Any]]:
         if not turns or turns[-1]["role"] != "user":
             turns.append({"role": "user", "content": []})
-        return turns[-1]["content"]
+        content: list[dict[str, Any]] = turns[-1]["content"]
+        return content
 
     for i, m in enumerate(request.messages):
         if isinstance(m, UserMessage):

@@ -56,7 +56,7 @@ def merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequ
             if offset and isinstance(event.get("action_index"), int):
                 event["action_index"] += offset
             events.append(event)
-    ledger = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
+    ledger: list[dict[str, Any]] = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
     start = first.receipt.start_step
     receipt = ExecutionReceipt(
         start_step=start,
