@@ -31,7 +31,7 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ import numpy as np
 # demo_import reads h5py, pyarrow and imageio only inside its sources, so this import stays light.
 from .demo_import import LeRobotSource, RobomimicSource
 from .demos import Trajectory
-from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState, TaskSpec
+from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, FloatArray, RobotState, TaskSpec
 
 
 class DemoIntegrityError(ValueError):
@@ -80,7 +80,7 @@ HASHED_ATTRS = ("task", "layout", "seed", "success", "source_id", "calibration")
 """Demonstration attributes covered by the content hash (the rest is provenance)."""
 
 
-def content_sha256(arrays: dict[str, np.ndarray], frames: dict[str, Sequence[bytes]],
+def content_sha256(arrays: Mapping[str, FloatArray], frames: Mapping[str, Sequence[bytes]],
                    attrs: dict[str, Any] | None = None) -> str:
     """Hash of a demonstration's numeric data, JPEG frames and identifying attributes."""
     h = hashlib.sha256()
@@ -99,8 +99,8 @@ def content_sha256(arrays: dict[str, np.ndarray], frames: dict[str, Sequence[byt
     return h.hexdigest()
 
 
-def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.ndarray]:
-    arrays: dict[str, np.ndarray] = {"actions": np.asarray(traj.actions, dtype=np.float64)}
+def _trajectory_arrays(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, FloatArray]:
+    arrays: dict[str, FloatArray] = {"actions": np.asarray(traj.actions, dtype=np.float64)}
     for arm in spec.arms:
         p = arm.state_prefix
         arrays[f"obs/{p}arm_joint_state"] = np.stack([s.arms[arm.name].joints for s in traj.states])
@@ -142,7 +142,7 @@ def _demo_names(data: Any) -> list[str]:
 class DemoStore:
     """One HDF5 file per (embodiment, task) under ``root``."""
 
-    def __init__(self, root: str | os.PathLike) -> None:
+    def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(os.path.expanduser(str(root)))
 
     def path(self, embodiment: str, task: str) -> Path:
@@ -231,7 +231,7 @@ class DemoStore:
 
     @staticmethod
     def _write_demo(h5py: Any, target: Path, traj: Trajectory, spec: EmbodimentSpec,
-                    arrays: dict[str, np.ndarray], digest: str, provenance: dict[str, Any] | None) -> None:
+                    arrays: dict[str, FloatArray], digest: str, provenance: dict[str, Any] | None) -> None:
         with h5py.File(target, "a") as f:
             data = f.require_group("data")
             data.attrs["env_args"] = json.dumps(
@@ -325,9 +325,9 @@ class DemoStore:
         return out
 
 
-def _verified(g: Any, path: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, list[bytes]]]:
+def _verified(g: Any, path: Path, name: str) -> tuple[dict[str, FloatArray], dict[str, list[bytes]]]:
     """One stored demonstration's arrays and frames, checked against its content hash."""
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, FloatArray] = {}
     frames: dict[str, list[bytes]] = {}
 
     def visit(key: str, obj: Any) -> None:
@@ -411,7 +411,7 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
     executor = Executor(embodiment, spec, 1, tracking_guard=False)
     states = [obs.state]
     frames: dict[str, list[bytes]] = {c: [encode_jpeg(obs.images[c])] for c in spec.camera_names}
-    actions: list[np.ndarray] = []
+    actions: list[FloatArray] = []
     targets: list[dict[str, ArmCommand]] = []
     success = embodiment.progress().success
     while obs.step < limit and not success:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,7 @@ import numpy as np
 from .demos import Trajectory
 from .geometry import accumulate_pose, rotvec_from_quat
 from .images import decode_jpeg
-from .types import EmbodimentSpec
+from .types import EmbodimentSpec, FloatArray, ImageArray
 
 FORMATS = ("lerobot", "robomimic")
 #: robomimic's ``EnvType`` values (``robomimic.envs.env_base``).
@@ -46,7 +46,7 @@ class ExportError(ValueError):
     """An export that cannot be written as asked (empty store, existing output)."""
 
 
-def _targets(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.ndarray]:
+def _targets(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, FloatArray]:
     """Per arm, the absolute target of every row: ``(N-1, 8)`` of position, quat wxyz, gripper."""
     rows = np.asarray(traj.actions, float)
     out = {}
@@ -57,7 +57,7 @@ def _targets(traj: Trajectory, spec: EmbodimentSpec) -> dict[str, np.ndarray]:
     return out
 
 
-def _state(traj: Trajectory, arm: str, key: str) -> np.ndarray:
+def _state(traj: Trajectory, arm: str, key: str) -> FloatArray:
     states = [s.arms[arm] for s in traj.states]
     if key == "ee_pose":
         return np.asarray([a.ee_pose for a in states], float)
@@ -66,7 +66,7 @@ def _state(traj: Trajectory, arm: str, key: str) -> np.ndarray:
     return np.asarray([[a.gripper] for a in states], float)
 
 
-def _frames(traj: Trajectory, camera: str) -> np.ndarray:
+def _frames(traj: Trajectory, camera: str) -> ImageArray:
     return np.stack([decode_jpeg(bytes(j)) for j in traj.frames[camera]])
 
 
@@ -194,7 +194,7 @@ def _state_names(spec: EmbodimentSpec) -> list[str]:
     return names
 
 
-def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
+def _write_video(path: Path, frames: list[ImageArray], fps: float) -> None:
     import imageio.v2 as imageio
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -208,13 +208,13 @@ def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
 
 
 def _lerobot_rows(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, fps: float, task_text: str
-                  ) -> tuple[dict[str, list[Any]], list[dict[str, Any]], dict[str, list[np.ndarray]]]:
+                  ) -> tuple[dict[str, list[Any]], list[dict[str, Any]], dict[str, list[ImageArray]]]:
     """The data table's columns, one episodes-table row per demonstration, and each camera's frames."""
     columns: dict[str, list[Any]] = {k: [] for k in (
         "observation.state", "action", "action.ee_target", "timestamp", "frame_index", "episode_index",
         "index", "task_index")}
     episodes: list[dict[str, Any]] = []
-    videos: dict[str, list[np.ndarray]] = {c: [] for c in spec.camera_names}
+    videos: dict[str, list[ImageArray]] = {c: [] for c in spec.camera_names}
     index = 0
     for e, traj in enumerate(trajectories):
         traj.check(spec)
@@ -252,7 +252,7 @@ def _lerobot_rows(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, fps:
 
 def _lerobot_info(spec: EmbodimentSpec, trajectories: Sequence[Trajectory], frames: int, fps: float) -> dict[str, Any]:
     """``meta/info.json``: the v3.0 layout, the features and the column map our importer reads."""
-    vector = lambda names: {"dtype": "float64", "shape": [len(names)], "names": names}  # noqa: E731
+    vector: Callable[[list[str]], dict[str, Any]] = lambda names: {"dtype": "float64", "shape": [len(names)], "names": names}  # noqa: E731
     row_names = [f"{a.name}.{k}" if len(spec.arms) > 1 else k for a in spec.arms
                  for k in ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")]
     target_names = [f"{a.name}.{k}" if len(spec.arms) > 1 else k for a in spec.arms

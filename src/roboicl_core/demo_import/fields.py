@@ -9,14 +9,14 @@ import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from ..demos import Trajectory
 from ..geometry import pose_delta, quat_from_rotvec, quat_mul, quat_normalize, quat_to_mat
 from ..images import encode_jpeg
-from ..types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, RobotState
+from ..types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, FloatArray, ImageArray, RobotState
 
 log = logging.getLogger("roboicl")
 #: (camera, frame size) pairs already warned about being resized (once per process).
@@ -119,7 +119,7 @@ def parse_selector(text: str) -> tuple[str, slice | int | None]:
     return m.group("key"), None
 
 
-def _columns(values: np.ndarray, index: slice | int | None, selector: str) -> np.ndarray:
+def _columns(values: FloatArray, index: slice | int | None, selector: str) -> FloatArray:
     arr = np.asarray(values, dtype=float)
     arr = arr.reshape(len(arr), -1)
     if index is None:
@@ -134,7 +134,7 @@ def _columns(values: np.ndarray, index: slice | int | None, selector: str) -> np
     return out
 
 
-def _euler_xyz_quat(angles: np.ndarray) -> np.ndarray:
+def _euler_xyz_quat(angles: FloatArray) -> FloatArray:
     """Extrinsic roll-pitch-yaw (``R = Rz(yaw) Ry(pitch) Rx(roll)``) as ``[w, x, y, z]``."""
     r, p, y = (float(v) for v in angles)
     qx = np.array([math.cos(r / 2), math.sin(r / 2), 0.0, 0.0])
@@ -143,7 +143,7 @@ def _euler_xyz_quat(angles: np.ndarray) -> np.ndarray:
     return quat_mul(qz, quat_mul(qy, qx))
 
 
-def orientation_to_quat(values: np.ndarray, fmt: str) -> np.ndarray:
+def orientation_to_quat(values: FloatArray, fmt: str) -> FloatArray:
     """``(N, k)`` orientations in ``fmt`` as unit quaternions ``(N, 4)`` ``[w, x, y, z]``."""
     arr = np.asarray(values, dtype=float).reshape(len(values), -1)
     width = {"quat_wxyz": 4, "quat_xyzw": 4, "rotvec": 3, "euler_xyz": 3}[fmt]
@@ -165,7 +165,7 @@ def orientation_to_quat(values: np.ndarray, fmt: str) -> np.ndarray:
         raise DemoImportError(f"an orientation in {fmt!r} is zero or not finite: {exc}") from None
 
 
-def _to_world(poses: np.ndarray, base: np.ndarray) -> np.ndarray:
+def _to_world(poses: FloatArray, base: FloatArray) -> FloatArray:
     """Poses given in a base frame (``base`` = the base's world pose per row) in the world frame."""
     out = np.empty_like(poses)
     for i, (p, b) in enumerate(zip(poses, base)):
@@ -174,7 +174,7 @@ def _to_world(poses: np.ndarray, base: np.ndarray) -> np.ndarray:
     return out
 
 
-def gripper_targets(values: np.ndarray, open_value: float, closed_value: float) -> np.ndarray:
+def gripper_targets(values: FloatArray, open_value: float, closed_value: float) -> FloatArray:
     """Dataset gripper commands as normalised openings: 1 at ``open_value``, 0 at ``closed_value``."""
     v = np.asarray(values, dtype=float).reshape(-1)
     return np.clip((v - closed_value) / (open_value - closed_value), 0.0, 1.0)
@@ -188,7 +188,7 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def _fit_frame(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
+def _fit_frame(rgb: ImageArray, width: int, height: int) -> ImageArray:
     """The frame at the spec's camera size (datasets are often rendered larger than we request)."""
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -197,7 +197,8 @@ def _fit_frame(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
         return rgb
     import cv2
 
-    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    # cv2's stub types the result as any integer or float array; resize keeps the input's uint8.
+    return cast(ImageArray, cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -209,19 +210,19 @@ def _fit_frame(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
 class ArmSeries:
     """One arm's arrays as read from a dataset: N observations and at least N-1 command rows."""
 
-    ee_pose: np.ndarray
+    ee_pose: FloatArray
     """``(N, 7)`` observed EE poses, world frame, ``[x, y, z, qw, qx, qy, qz]``."""
-    joints: np.ndarray
-    targets: np.ndarray | None
+    joints: FloatArray
+    targets: FloatArray | None
     """``(>= N-1, 7)`` absolute world-frame targets, or ``None`` (the next observed pose)."""
-    grippers: np.ndarray | None
+    grippers: FloatArray | None
     """``(>= N-1,)`` normalised gripper targets, or ``None`` (held at the initial value)."""
 
 
 def build_trajectory(
     spec: EmbodimentSpec,
     arms: Mapping[str, ArmSeries],
-    frames: Mapping[str, Sequence[np.ndarray]],
+    frames: Mapping[str, Sequence[ImageArray]],
     *,
     source_id: str,
     task: str,
@@ -292,11 +293,11 @@ def _observation_count(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], wher
 
 
 def _rows_and_targets(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, initial_gripper: float
-                      ) -> tuple[np.ndarray, list[dict[str, ArmCommand]], dict[str, np.ndarray]]:
+                      ) -> tuple[FloatArray, list[dict[str, ArmCommand]], dict[str, FloatArray]]:
     """Each step's world-frame increment to its absolute target, the targets, and each arm's gripper commands."""
     rows = np.zeros((n - 1, spec.action_dim))
     targets: list[dict[str, ArmCommand]] = [{} for _ in range(n - 1)]
-    grip: dict[str, np.ndarray] = {}
+    grip: dict[str, FloatArray] = {}
     for a, arm in enumerate(spec.arms):
         series = arms[arm.name]
         poses = np.asarray(series.ee_pose, dtype=float)
@@ -316,7 +317,7 @@ def _rows_and_targets(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: in
     return rows, targets, grip
 
 
-def _states(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, grip: Mapping[str, np.ndarray],
+def _states(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, grip: Mapping[str, FloatArray],
             initial_gripper: float) -> list[RobotState]:
     states = []
     for f in range(n):
@@ -337,7 +338,7 @@ def _states(spec: EmbodimentSpec, arms: Mapping[str, ArmSeries], n: int, grip: M
     return states
 
 
-def _jpegs(spec: EmbodimentSpec, frames: Mapping[str, Sequence[np.ndarray]], n: int, where: str) -> dict[str, list[bytes]]:
+def _jpegs(spec: EmbodimentSpec, frames: Mapping[str, Sequence[ImageArray]], n: int, where: str) -> dict[str, list[bytes]]:
     """Every camera's N frames, resized to the spec's size when they differ (warned once), as JPEGs."""
     jpegs: dict[str, list[bytes]] = {}
     for cam in spec.cameras:
@@ -357,11 +358,11 @@ def _jpegs(spec: EmbodimentSpec, frames: Mapping[str, Sequence[np.ndarray]], n: 
     return jpegs
 
 
-def _read_arm(fields_: ArmFields, read: Callable[[str], np.ndarray], n: int, rows: int,
+def _read_arm(fields_: ArmFields, read: Callable[[str], FloatArray], n: int, rows: int,
               where: str) -> ArmSeries:
     """One arm's series through ``read(selector) -> (len, k) array`` (observations: ``n`` long)."""
 
-    def pose(position: str, orientation: str, fmt: str, length: int) -> np.ndarray:
+    def pose(position: str, orientation: str, fmt: str, length: int) -> FloatArray:
         pos = read(position)[:length]
         if pos.shape[1] != 3:
             raise DemoImportError(f"{where}: {position!r} has {pos.shape[1]} columns, a position needs 3.")

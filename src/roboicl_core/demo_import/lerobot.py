@@ -6,12 +6,12 @@ import hashlib
 import json
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from ..demos import Trajectory
-from ..types import CameraCalibration, EmbodimentSpec
+from ..types import CameraCalibration, EmbodimentSpec, FloatArray, ImageArray
 from .fields import (
     LEROBOT_VERSIONS,
     ArmFields,
@@ -33,7 +33,7 @@ def _jsonl(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def _arrow_column(table: Any, key: str) -> np.ndarray:
+def _arrow_column(table: Any, key: str) -> FloatArray:
     """A feature column as an ``(N, k)`` float array (list columns flattened without Python loops)."""
     import pyarrow as pa
 
@@ -48,7 +48,7 @@ def _arrow_column(table: Any, key: str) -> np.ndarray:
     return np.asarray(col.to_numpy(zero_copy_only=False), dtype=float).reshape(n, 1)
 
 
-def read_video_frames(path: str | Path, start_s: float, count: int, fps: float) -> list[np.ndarray]:
+def read_video_frames(path: str | Path, start_s: float, count: int, fps: float) -> list[ImageArray]:
     """``count`` consecutive RGB frames from ``start_s`` seconds into an mp4 (ffmpeg, accurate seek)."""
     import imageio_ffmpeg
 
@@ -71,7 +71,7 @@ def read_video_frames(path: str | Path, start_s: float, count: int, fps: float) 
     return frames
 
 
-def _decode_image(value: Any, key: str) -> np.ndarray:
+def _decode_image(value: Any, key: str) -> ImageArray:
     import cv2
 
     data = value.get("bytes") if isinstance(value, Mapping) else value
@@ -82,7 +82,8 @@ def _decode_image(value: Any, key: str) -> np.ndarray:
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise DemoImportError(f"image feature {key!r} holds bytes that do not decode as an image.")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    # cv2's stub types the result as any integer or float array; a decoded 8-bit image stays uint8.
+    return cast(ImageArray, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
 def _exported_arms(path: Path) -> dict[str, Any] | None:
@@ -163,7 +164,7 @@ class LeRobotSource:
         path = self.path / "meta" / "info.json"
         if not path.exists():
             raise DemoImportError(f"{self.path} has no meta/info.json; it is not a LeRobot dataset folder.")
-        info = json.loads(path.read_text())
+        info: dict[str, Any] = json.loads(path.read_text())
         version = str(info.get("codebase_version", ""))
         if version not in LEROBOT_VERSIONS:
             raise DemoImportError(
@@ -238,11 +239,13 @@ class LeRobotSource:
             raise DemoImportError(f"episode {e}: data file {data_path} is missing.")
         table = pq.read_table(data_path)
         if "episode_index" in table.column_names:
-            table = table.filter(pc.equal(table["episode_index"], e))
+            # pyarrow-stubs accept only Scalars here; pyarrow itself wraps a Python int.
+            table = table.filter(pc.equal(table["episode_index"], e))  # type: ignore[call-overload]
         if "frame_index" in table.column_names:
             table = table.sort_by("frame_index")
         n = table.num_rows
         where = f"{self.path} episode {e}"
+        expected: int | None
         if v3:
             expected = int(episode["dataset_to_index"]) - int(episode["dataset_from_index"])
         else:
@@ -252,7 +255,7 @@ class LeRobotSource:
                 f"{where}: {n} rows in {data_path.name}, the episode metadata says {expected}."
             )
 
-        def read(selector: str) -> np.ndarray:
+        def read(selector: str) -> FloatArray:
             key, idx = parse_selector(selector)
             if key not in table.column_names:
                 raise DemoImportError(
@@ -282,11 +285,11 @@ class LeRobotSource:
         )
 
     def _frames(self, info: Mapping[str, Any], episode: Mapping[str, Any], table: Any, n: int, fps: float,
-                v3: bool, chunk: int, where: str) -> dict[str, list[np.ndarray]]:
+                v3: bool, chunk: int, where: str) -> dict[str, list[ImageArray]]:
         """Each mapped camera's N frames, from the episode's video file or its image column."""
         e = int(episode["episode_index"])
         first_ts = float(table["timestamp"][0].as_py()) if "timestamp" in table.column_names and n else 0.0
-        frames: dict[str, list[np.ndarray]] = {}
+        frames: dict[str, list[ImageArray]] = {}
         for cam, key in self.cameras.items():
             feature = info["features"][key]
             if feature.get("dtype") == "video":

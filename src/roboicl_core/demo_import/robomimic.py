@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..demos import Trajectory
-from ..types import CameraCalibration, EmbodimentSpec
+from ..types import CameraCalibration, EmbodimentSpec, FloatArray, ImageArray
 from .fields import (
     TARGET_MODES,
     ArmFields,
@@ -210,7 +210,7 @@ class RobomimicSource:
         n = samples + 1 if with_next else samples
         rows = n - 1
 
-        def read(selector: str) -> np.ndarray:
+        def read(selector: str) -> FloatArray:
             key, idx = parse_selector(selector)
             values = np.asarray(dataset(key)[()])
             if with_next and key.startswith("obs/"):
@@ -218,7 +218,7 @@ class RobomimicSource:
             return _columns(values, idx, selector)
 
         arms = {arm: _read_arm(fl, read, n, rows, where) for arm, fl in arm_fields.items()}
-        frames: dict[str, list[np.ndarray]] = {}
+        frames: dict[str, list[ImageArray]] = {}
         for cam, key in self.cameras.items():
             images = np.asarray(dataset(key)[()])
             if with_next:
