@@ -6,8 +6,9 @@ import contextlib
 import errno
 import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -70,7 +71,8 @@ def check_before_start(settings: RunSettings) -> None:
             max_shown=max_shown,
             selector=settings.memory,
             unbounded=unbounded,
-            live_images=None if unbounded else live_image_bound(selector, settings.memory_slots, max_shown),
+            # bounded: max_shown is the selector's own int
+            live_images=None if unbounded else live_image_bound(selector, settings.memory_slots, cast(int, max_shown)),
         )
 
 
@@ -78,7 +80,7 @@ def run_command(cfg: DictConfig) -> float | None:
     from .artifacts import atomic_write_text, config_secrets, register_secrets, scrub
     from .evaluate import make_gate, make_model
 
-    data = OmegaConf.to_container(cfg, resolve=True)
+    data = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig gives a dict
     register_secrets(config_secrets(data))  # a literal model.api_key never reaches a file or log
     try:
         settings = resolve(data, plugins.registry())
@@ -97,8 +99,10 @@ def run_command(cfg: DictConfig) -> float | None:
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run_dir / "config.yaml", config_text)
         if settings.command == "record":
-            return _record(settings)
-        return _export(settings)
+            _record(settings)
+            return None
+        _export(settings)
+        return None
 
 
 #: OS errors a user's environment causes (full disk, read-only or forbidden directory, quota).
@@ -106,7 +110,7 @@ _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, err
 
 
 @contextlib.contextmanager
-def _user_errors(run_dir: Any):
+def _user_errors(run_dir: Any) -> Iterator[None]:
     """Store, demonstration and disk problems end the run with one line naming the fix."""
     from .artifacts import RunDirectoryError, redact_text
     from .demo_import import DemoImportError
@@ -157,7 +161,8 @@ def _run(settings: RunSettings, model: Any, gate: Any, locked: Any = None) -> fl
     plugins.hook().roboicl_run_end(context=RunContext(str(settings.run_dir), settings, rows, summary))
     print(console_summary(rows))
     print(f"run directory: {Path(settings.run_dir).resolve()}")
-    return summary["overall"]
+    overall: float | None = summary["overall"]
+    return overall
 
 
 def _record(settings: RunSettings) -> None:

@@ -22,14 +22,17 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .types import EmbodimentSpec, ModelReply, Observation, Progress
+from .types import EmbodimentSpec, ImageArray, ModelReply, Observation, Progress
+
+if TYPE_CHECKING:
+    from imageio.core.format import Format
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -38,7 +41,7 @@ SECRET_ENV_SUFFIXES = ("_API_KEY", "_TOKEN", "_SECRET", "_KEY")
 REDACTED = "[redacted]"
 
 
-def atomic_write_text(path: str | os.PathLike, text: str, durable: bool = True) -> None:
+def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = True) -> None:
     """Write ``text`` so that readers see the old file or the new one, never a torn one.
 
     ``durable=False`` skips the fsync: for files a crash makes worthless anyway (an unfinished
@@ -60,13 +63,13 @@ def atomic_write_text(path: str | os.PathLike, text: str, durable: bool = True) 
         raise
 
 
-def atomic_write_json(path: str | os.PathLike, data: Any, *, durable: bool = True, indent: int | None = 2) -> None:
+def atomic_write_json(path: str | os.PathLike[str], data: Any, *, durable: bool = True, indent: int | None = 2) -> None:
     text = json.dumps(scrub(data), indent=indent, default=_json_default,
                       separators=None if indent is not None else (",", ":"))
     atomic_write_text(path, text + "\n", durable=durable)
 
 
-def append_jsonl(path: str | os.PathLike, record: Any, durable: bool = True) -> None:
+def append_jsonl(path: str | os.PathLike[str], record: Any, durable: bool = True) -> None:
     """Append one JSON line and force it to disk (a crash leaves at most a torn last line)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,7 +106,7 @@ def _end_torn_line(fh: Any) -> None:
     fh.write(b"\n")
 
 
-def read_jsonl(path: str | os.PathLike) -> list[Any]:
+def read_jsonl(path: str | os.PathLike[str]) -> list[Any]:
     """Every complete JSON line; a torn final line from an interrupted write is ignored."""
     path = Path(path)
     if not path.exists():
@@ -252,7 +255,7 @@ def provenance() -> dict[str, Any]:
         )
     except (OSError, subprocess.SubprocessError):
         pass
-    versions = {}
+    versions: dict[str, str | None] = {}
     for dist in ("roboicl", "numpy", "mujoco", "robosuite", "pin", "litellm", "hydra-core", "pluggy",
                  "opencv-python", "h5py"):
         try:
@@ -275,7 +278,7 @@ class RunDirectoryError(LookupError):
 
 
 @contextlib.contextmanager
-def run_directory_lock(run_dir: str | os.PathLike) -> Iterator[None]:
+def run_directory_lock(run_dir: str | os.PathLike[str]) -> Iterator[None]:
     """Hold ``run_dir/.lock`` exclusively while a suite runs; a second process gets one clear error.
 
     ``fcntl.flock`` locks die with their process, so a killed run never leaves the directory locked;
@@ -313,6 +316,7 @@ def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit
     from .images import camera_offsets
 
     offsets = camera_offsets(spec)
+    box = spec.workspace_box()
     return {
         "embodiment": spec.name,
         "arms": [{"name": a.name, "joints": list(a.joint_names), "state_prefix": a.state_prefix,
@@ -322,8 +326,7 @@ def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit
         "row_layout": ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
         "max_translation_m": spec.max_translation_m,
         "max_rotation_rad": spec.max_rotation_rad,
-        "workspace_box": [list(map(float, corner)) for corner in spec.workspace_box()]
-        if spec.workspace_box() is not None else None,
+        "workspace_box": [list(map(float, corner)) for corner in box] if box is not None else None,
         "control_hz": spec.control_hz,
         "horizon": horizon,
         "plan_rows": plan_rows,
@@ -334,7 +337,7 @@ def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit
     }
 
 
-def _overlay(frame: np.ndarray, step: int, progress: dict[str, Any] | None) -> np.ndarray:
+def _overlay(frame: ImageArray, step: int, progress: dict[str, Any] | None) -> ImageArray:
     """The video frame with its step and privileged score in the top-left corner (the video only)."""
     import cv2
 
@@ -349,7 +352,7 @@ def _overlay(frame: np.ndarray, step: int, progress: dict[str, Any] | None) -> n
 class EpisodeArtifacts:
     """Records one episode's requests, replies, receipts, progress and video (an EpisodeRecorder)."""
 
-    def __init__(self, run_dir: str | os.PathLike, key: str, spec: EmbodimentSpec,
+    def __init__(self, run_dir: str | os.PathLike[str], key: str, spec: EmbodimentSpec,
                  video: bool = True, video_fps: float = 4.0) -> None:
         self.run_dir = Path(run_dir)
         self.dir = self.run_dir / "episodes" / key
@@ -365,7 +368,7 @@ class EpisodeArtifacts:
         self.spec = spec
         self.video = video
         self.video_fps = video_fps
-        self._writer = None
+        self._writer: Format.Writer | None = None
         self._frames = 0
         self._progress: list[dict[str, Any]] = []
 
@@ -391,7 +394,7 @@ class EpisodeArtifacts:
         atomic_write_json(self.dir / "spec.json", spec_document(spec, horizon, plan_rows, step_limit),
                           durable=False)
 
-    def receipt(self, index: int, receipt: dict[str, Any], kind: str) -> None:
+    def receipt(self, index: int, receipt: Mapping[str, Any], kind: str) -> None:
         append_jsonl(self.dir / "receipts.jsonl", {"call": index, "kind": kind, "receipt": receipt}, durable=False)
 
     def step(self, step: int, progress: Progress) -> None:

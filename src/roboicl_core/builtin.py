@@ -5,11 +5,16 @@ Registered through the ``roboicl`` entry-point group exactly like a third-party 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from .hookspecs import hookimpl
+
+if TYPE_CHECKING:
+    from .contracts import Registrar
 
 
 @hookimpl
-def roboicl_register(registrar):
+def roboicl_register(registrar: Registrar) -> None:
     from . import demo_store, gates, memory
 
     for name, factory in memory.SELECTORS.items():

@@ -17,7 +17,7 @@ import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from . import plugins
 from .artifacts import (
@@ -30,7 +30,7 @@ from .artifacts import (
     run_directory_lock,
 )
 from .budget import RunBudgetReached, run_cost
-from .contracts import EpisodeContext, Privileged
+from .contracts import Embodiment, EpisodeContext, MemorySelector, Privileged
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, EpisodeSettings, run_episode
 from .horizon import resolve_horizon
@@ -237,7 +237,8 @@ class EpisodeRunner:
         registry = plugins.registry()
         self.settings, self.progress = settings, progress
         factory = registry.get("embodiment", settings.embodiment)
-        self.make_embodiment = lambda: factory(**settings.embodiment_options)
+        self.make_embodiment: Callable[[], Embodiment] = lambda: factory(**settings.embodiment_options)
+        self._selector: MemorySelector | None
         self._model, self._gate, self._selector = model, gate, None
         self.fingerprint = fingerprint(settings)
         self.embodiment: Any = None
@@ -289,7 +290,8 @@ class EpisodeRunner:
         plugins.hook().roboicl_episode_start(context=episode_context(settings, task, layout))
         try:
             result = run_episode(
-                self.embodiment, task, layout, settings.seed, self._model, self._selector,
+                self.embodiment, task, layout, settings.seed, self._model,
+                cast(MemorySelector, self._selector),  # prepare() built it
                 EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
                                 step_limit=settings.step_limit, image_cap=settings.image_cap,
                                 max_corrections=settings.max_corrections, plan_rows=settings.plan_rows,

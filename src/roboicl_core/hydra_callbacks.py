@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
@@ -34,7 +34,7 @@ class RedactSecrets(Callback):
 
         from .artifacts import config_secrets, redact_text, register_secrets
 
-        data = OmegaConf.to_container(config, resolve=False)
+        data = cast(dict[str, Any], OmegaConf.to_container(config, resolve=False))  # a DictConfig gives a dict
         data.pop("hydra", None)
         register_secrets(config_secrets(data))
         paths: list[Path] = []

@@ -42,7 +42,8 @@ def _run_one(task_name: str, layout: int) -> dict[str, Any]:
     if _WORKER["runner"] is None:
         _WORKER["runner"] = _WORKER["make_runner"](_WORKER["settings"])
     task = next(t for t in _WORKER["settings"].tasks if t.name == task_name)
-    return _WORKER["runner"].run(task, layout)
+    row: dict[str, Any] = _WORKER["runner"].run(task, layout)
+    return row
 
 
 def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
@@ -67,7 +68,7 @@ def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
 
 
 def schedule(todo: Sequence[tuple[TaskSpec, int]], workers: int,
-             submit: Callable[[TaskSpec, int], Future],
+             submit: Callable[[TaskSpec, int], Future[Any]],
              finished: Callable[[TaskSpec, int, dict[str, Any], int], None],
              receive: Callable[[Any], dict[str, Any]] | None = None, bar: Any = None) -> None:
     """Keep up to ``workers`` episodes in flight; hand each finished one to ``finished`` in this thread.
@@ -79,7 +80,7 @@ def schedule(todo: Sequence[tuple[TaskSpec, int]], workers: int,
     first error is raised.
     """
     queue = list(todo)
-    running: dict[Future, tuple[TaskSpec, int]] = {}
+    running: dict[Future[Any], tuple[TaskSpec, int]] = {}
     error: BaseException | None = None
     left = len(todo)
     while queue or running:

@@ -15,7 +15,7 @@ import fcntl
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from .artifacts import atomic_write_text
@@ -24,7 +24,7 @@ from .artifacts import atomic_write_text
 class SharedRateLimit:
     """At most ``requests`` calls and ``tokens`` input tokens per ``window_s`` seconds, across processes."""
 
-    def __init__(self, path: str | os.PathLike, requests: int | None = None, tokens: int | None = None,
+    def __init__(self, path: str | os.PathLike[str], requests: int | None = None, tokens: int | None = None,
                  window_s: float = 60.0, clock: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         for name, value in (("max_requests_per_minute", requests), ("max_tokens_per_minute", tokens)):
@@ -36,7 +36,7 @@ class SharedRateLimit:
         self.waited_s = 0.0
 
     @contextlib.contextmanager
-    def _locked(self):
+    def _locked(self) -> Iterator[None]:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path.with_name(self.path.name + ".lock"), "a") as handle:
             fcntl.flock(handle, fcntl.LOCK_EX)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
@@ -164,6 +164,7 @@ def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_ta
     if tasks_knob is not None:
         # `tasks=all` or `tasks=[lift,stack]`: several tasks in one suite (the `task` group holds one).
         task_node = tasks_knob if isinstance(tasks_knob, str) else [str(t) for t in tasks_knob]
+    task_names: list[str | None]
     if isinstance(task_node, Mapping):
         task_names = [task_node.get("name")]
         task_emb = task_node.get("embodiment")
@@ -182,7 +183,7 @@ def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_ta
         return tuple(sorted(registry.tasks_for(emb_name), key=lambda t: t.name))
     if not task_names or not all(task_names):
         raise ConfigError(f"no task selected for {emb_name!r}; pass task=<name>.")
-    return tuple(registry.task(emb_name, n) for n in task_names)
+    return tuple(registry.task(emb_name, cast(str, n)) for n in task_names)  # all() rejected a missing name
 
 
 def _checked(registry: Registry, kind: str, name: str, options: Mapping[str, Any], group: str | None = None,
