@@ -42,7 +42,7 @@ def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float],
     ``p += d``, ``q = exp(r) ⊗ q``); each pose is stamped with the step at which it should be reached,
     so it lines up with the pose measured at that step.
     """
-    from .geometry import accumulate_pose
+    from ..geometry import accumulate_pose
 
     prefixes = state_prefixes(view.spec, view.arms)
     width = len(ARM_COLUMNS)
