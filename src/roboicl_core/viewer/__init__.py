@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import cast
 
 from .pages import FINISHED_MARK, _split_current, episode_html, index_html, write_episode_page, write_report
 from .plots import act_plot, score_strip
@@ -79,7 +80,7 @@ def main(run_dir: str | None, args: Sequence[str] = ()) -> int:
             print(f"roboicl: error: cannot listen on 127.0.0.1:{opts.port} ({exc.strerror}); "
                   "pick another with --port N (0 picks a free one).", file=sys.stderr)
             return 2
-        host, port = server.server_address[:2]
+        host, port = cast("tuple[str, int]", server.server_address[:2])  # AF_INET: typeshed also allows bytes
         print(f"serving http://{host}:{port}/{PAGE} (Ctrl-C to stop)")
         try:
             server.serve_forever()

@@ -335,7 +335,8 @@ def index_html(run_dir: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str
     sub = []
     if rows:
         sub.append("model " + ", ".join(sorted({str(r.get("model")) for r in rows})))
-        sub.append("shots " + ", ".join(str(v) for v in sorted({r.get("shots") for r in rows})))
+        shots: set[Any] = {r.get("shots") for r in rows}  # ints from results.jsonl
+        sub.append("shots " + ", ".join(str(v) for v in sorted(shots)))
         sub.append("memory " + ", ".join(sorted({str(r.get("memory")) for r in rows})))
     if prov.get("git_revision"):
         sub.append(f"git {prov['git_revision'][:10]}" + (" (dirty)" if prov.get("git_dirty") else ""))
@@ -415,7 +416,7 @@ def _newest_mtime(ep_dir: Path) -> float:
     return newest
 
 
-def write_episode_page(run_dir: str | os.PathLike, key: str, row: dict[str, Any] | None = None,
+def write_episode_page(run_dir: str | os.PathLike[str], key: str, row: dict[str, Any] | None = None,
                        force: bool = False) -> Path:
     """Write ``episodes/<key>/viewer.html`` unless it is newer than every file of the episode and
     already holds the result row (if there is one): a long run's index stays cheap to refresh."""
@@ -431,7 +432,7 @@ def write_episode_page(run_dir: str | os.PathLike, key: str, row: dict[str, Any]
     return page
 
 
-def write_report(run_dir: str | os.PathLike, force: bool = False) -> Path:
+def write_report(run_dir: str | os.PathLike[str], force: bool = False) -> Path:
     """Write the run's ``viewer.html`` and every episode's page; returns the index path."""
     run_dir = check_run_dir(run_dir)
     rows = read_jsonl(run_dir / "results.jsonl")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 from .read import ARM_COLUMNS, KIND_LABELS, EpisodeView, esc
 
@@ -17,7 +17,7 @@ AXIS_COLORS = ("#d1495b", "#3b9b5a", "#3572b0")  # x, y, z as the red/green/blue
 def _nice_limit(values: Iterable[float], floor: float) -> float:
     m = max((abs(v) for v in values if math.isfinite(v)), default=0.0)
     m = max(m, floor)
-    exp = 10 ** math.floor(math.log10(m))
+    exp: float = 10 ** math.floor(math.log10(m))
     for f in (1, 2, 2.5, 5, 10):
         if m <= f * exp:
             return f * exp
@@ -36,8 +36,8 @@ def _panel(title: str, series: Sequence[Sequence[float]], colors: Sequence[str],
     pw, ph = w - left - right, h - top - bottom
     n = max((len(s) for s in series), default=0)
     lo, hi = lim
-    x = (lambda i: left + (pw * i / (n - 1) if n > 1 else pw / 2))
-    y = (lambda v: top + ph * (hi - max(lo, min(hi, v))) / ((hi - lo) or 1.0))
+    x: Callable[[float], float] = (lambda i: left + (pw * i / (n - 1) if n > 1 else pw / 2))
+    y: Callable[[float], float] = (lambda v: top + ph * (hi - max(lo, min(hi, v))) / ((hi - lo) or 1.0))
     out = [f'<svg class="panel" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img" '
            f'aria-label="{esc(title)}"><title>{esc(title)}</title>']
     if executed is not None and n:
@@ -111,10 +111,11 @@ def score_strip(view: EpisodeView, step_limit: int | None) -> str:
     last = max([p.get("step", 0) for p in view.progress]
                + [c.request.step for c in view.calls if c.request is not None] + [1])
     xmax = last + max(1, round(0.02 * last))
-    x = (lambda s: left + pw * s / xmax)
-    y = (lambda v: top + ph * (1 - v / 100))
+    x: Callable[[float], float] = (lambda s: left + pw * s / xmax)
+    y: Callable[[float], float] = (lambda v: top + ph * (1 - v / 100))
     out = [f'<svg class="strip" viewBox="0 0 {w} {h}" role="img" aria-label="score over steps">']
     out.append(f'<rect x="{left}" y="{top}" width="{pw}" height="{ph}" class="frame"/>')
+    v: float  # the grid's values here, then each progress record's score
     for v in (50, 100):
         out.append(f'<line x1="{left}" x2="{left + pw}" y1="{y(v):.1f}" y2="{y(v):.1f}" class="grid"/>'
                    f'<text x="{left - 4}" y="{y(v) + 4:.1f}" class="tick" text-anchor="end">{v}</text>')

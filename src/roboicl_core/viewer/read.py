@@ -242,7 +242,7 @@ def _score_at(progress: Sequence[dict[str, Any]], step: int | None) -> dict[str,
     return best
 
 
-def load_episode(run_dir: str | os.PathLike, key: str, row: dict[str, Any] | None = None) -> EpisodeView:
+def load_episode(run_dir: str | os.PathLike[str], key: str, row: dict[str, Any] | None = None) -> EpisodeView:
     """Everything one episode's page shows, read from ``episodes/<key>/``."""
     ep_dir = Path(run_dir) / "episodes" / key
     progress = sorted(read_jsonl(ep_dir / "progress.jsonl"), key=lambda p: p.get("step", 0))
@@ -290,7 +290,7 @@ def _parse_arguments(call: CallView) -> None:
         call.arguments_error = "the act arguments are not a JSON object"
         return
     call.note = str(args.get("execution_note", ""))
-    rows = args.get("actions")
+    rows: Any = args.get("actions")  # model output: checked by the conversion below
     try:
         call.actions = [[float(v) for v in row] for row in rows]
     except (TypeError, ValueError):
@@ -305,7 +305,7 @@ def episode_keys(run_dir: Path, rows: Sequence[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys([*keys, *on_disk]))
 
 
-def check_run_dir(run_dir: str | os.PathLike) -> Path:
+def check_run_dir(run_dir: str | os.PathLike[str]) -> Path:
     """The run directory as a Path, or ValueError naming what to pass instead."""
     path = Path(run_dir)
     if not path.is_dir():

@@ -65,7 +65,7 @@ def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float],
     return out
 
 
-def export_rerun(run_dir: str | os.PathLike, key: str, out: str | os.PathLike | None = None) -> Path:
+def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLike[str] | None = None) -> Path:
     """Write ``episodes/<key>/episode.rrd``: camera streams, commanded vs measured EE poses per arm,
     gripper targets, score and stages, and the model transcript on one ``step`` timeline."""
     try:
@@ -116,7 +116,9 @@ def export_rerun(run_dir: str | os.PathLike, key: str, out: str | os.PathLike | 
             if pose is None:
                 continue
             paths[arm].append(pose[:3])
-            rec.log(f"world/{arm}/measured", rr.Transform3D(translation=pose[:3], quaternion=_xyzw(pose),
+            # rerun-sdk types Transform3D's quaternion as a Quaternion; it takes an [x, y, z, w] list (the
+            # ignore is unused where the optional extra is not installed, as in CI).
+            rec.log(f"world/{arm}/measured", rr.Transform3D(translation=pose[:3], quaternion=_xyzw(pose),  # type: ignore[arg-type, unused-ignore]
                                                             axis_length=0.05))
             rec.log(f"world/{arm}/measured_path", rr.LineStrips3D([paths[arm]], colors=[[53, 114, 176]]))
             for i, axis in enumerate("xyz"):
@@ -127,7 +129,8 @@ def export_rerun(run_dir: str | os.PathLike, key: str, out: str | os.PathLike | 
         for step, pose, grip in entries:
             rec.set_time("step", sequence=step)
             trail.append(pose[:3])
-            rec.log(f"world/{arm}/commanded", rr.Transform3D(translation=pose[:3], quaternion=_xyzw(pose),
+            # rerun-sdk's Quaternion type again (see the measured poses above)
+            rec.log(f"world/{arm}/commanded", rr.Transform3D(translation=pose[:3], quaternion=_xyzw(pose),  # type: ignore[arg-type, unused-ignore]
                                                              axis_length=0.03))
             rec.log(f"world/{arm}/commanded_path", rr.LineStrips3D([trail], colors=[[209, 73, 91]]))
             for i, axis in enumerate("xyz"):

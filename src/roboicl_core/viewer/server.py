@@ -83,7 +83,7 @@ class _Handler(SimpleHTTPRequestHandler):
         super().end_headers()
 
 
-def serve(run_dir: str | os.PathLike, port: int = 0, host: str = "127.0.0.1") -> ThreadingHTTPServer:
+def serve(run_dir: str | os.PathLike[str], port: int = 0, host: str = "127.0.0.1") -> ThreadingHTTPServer:
     """An HTTP server for the run directory on ``host:port`` (0 picks a free port); call serve_forever."""
     run_dir = check_run_dir(run_dir).resolve()
     handler = type("RunHandler", (_Handler,), {"run_dir": run_dir})
@@ -92,7 +92,7 @@ def serve(run_dir: str | os.PathLike, port: int = 0, host: str = "127.0.0.1") ->
     return server
 
 
-def serve_in_thread(run_dir: str | os.PathLike,
+def serve_in_thread(run_dir: str | os.PathLike[str],
                     port: int = 0) -> tuple[ThreadingHTTPServer, threading.Thread]:
     """``serve`` on a daemon thread (tests, notebooks); stop it with ``shutdown()``."""
     server = serve(run_dir, port)
