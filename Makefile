@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 export LITELLM_LOCAL_MODEL_COST_MAP := True
 
-.PHONY: setup run test test-fast lint clean
+.PHONY: setup run test test-fast lint typecheck clean
 
 setup: $(VENV)/.installed
 
@@ -18,11 +18,15 @@ $(VENV)/.installed: pyproject.toml
 run: setup
 	$(PY) -m roboicl_core embodiment=franka shots=3
 
-test: setup lint
+test: setup lint typecheck
 	$(PY) -m pytest -m "slow or not slow" -q
 
 lint: setup
 	$(PY) -m ruff check src tests benchmarks examples
+
+# mypy --strict on the core package ([tool.mypy] in pyproject.toml).
+typecheck: setup
+	$(PY) -m mypy
 
 test-fast: setup
 	$(PY) -m pytest -q
