@@ -29,6 +29,7 @@ import tempfile
 from pathlib import Path
 
 from roboicl_core.prompt_cache import provider_granularity, shared_prefix_tokens
+from roboicl_core.request_files import read_requests
 
 RUNS = (
     ("franka lift K=3", ["embodiment=franka", "task=lift", "shots=3", "layouts=2"]),
@@ -71,18 +72,17 @@ def measure(run_dir: Path, remembered: int = 8) -> dict:
     seen: list = []
     rows = []
     for ep in sorted((run_dir / "episodes").iterdir()):
-        for path in sorted((ep / "requests").glob("*.json")):
-            request = json.loads(path.read_text())
-            reply_path = ep / "replies" / path.name
+        for index, request in sorted(read_requests(ep).items()):
+            reply_path = ep / "replies" / f"{index:04d}.json"
             usage = json.loads(reply_path.read_text()).get("usage", {}) if reply_path.exists() else {}
             fp = fingerprint(request)
             total = sum(t for _, t in fp)
             best = max((shared_prefix_tokens(fp, s) for s in seen[-remembered:]), default=0)
-            before = {d for d, _ in seen[-1]} if seen and path.stem != "0000" else set()
+            before = {d for d, _ in seen[-1]} if seen and index != 0 else set()
             fresh = sum(t for d, t in fp if d not in before)
             seen.append(fp)
             reported = (usage.get("cached_input_tokens") or 0) / usage["input_tokens"] if usage.get("input_tokens") else None
-            rows.append({"call": int(path.stem), "measured": provider_granularity(best) / total,
+            rows.append({"call": index, "measured": provider_granularity(best) / total,
                          "reported": reported, "marked": _marked_share(request, fp),
                          "ceiling": provider_granularity(total - fresh) / total})
     return {"rows": rows}

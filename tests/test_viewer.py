@@ -22,6 +22,7 @@ from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.evaluate import episode_key, result_row
 from roboicl_core.memory import SELECTORS
 from roboicl_core.report import write_reports
+from roboicl_core.request_files import read_request
 from roboicl_core.settings import RunSettings
 from roboicl_core.types import ActCall, ModelReply, Usage
 from roboicl_models.scripted import ScriptedModel
@@ -137,7 +138,7 @@ def test_requests_split_into_train_and_live_as_sent(run_dir):
     spec = TOY_ARM_SPEC.with_bounds(REACH_TASK.max_translation_m, REACH_TASK.max_rotation_rad)
     assert view.bounds == (spec.max_translation_m, spec.max_rotation_rad)
     for call in view.calls:
-        raw = json.loads((ep_dir / "requests" / f"{call.index:04d}.json").read_text())
+        raw = read_request(ep_dir, call.index)
         ctx = call.request
         shas = [p["sha256"] for m in raw["messages"] for p in m.get("parts", ()) if p["type"] == "image"]
         shown = [i.sha256 for i in ctx.train + ctx.live if i.kind == "obs"]

@@ -5,7 +5,8 @@ Layout of a run directory::
     config.yaml            resolved configuration          provenance.json  git revision, versions
     results.jsonl          one line per finished episode   results.json / results.csv / summary.md
     blobs/<sha256>.jpg     every request image, stored once (content-addressed)
-    episodes/<key>/        requests/NNNN.json (as sent, images as blob references), replies/NNNN.json,
+    episodes/<key>/        requests/NNNN.json (as sent, images as blob references; after the first, a
+                           delta against the previous request: read them with request_files), replies/NNNN.json,
                            receipts.jsonl, progress.jsonl, video.mp4 (camera mosaic at decision points)
 
 Accounting lives beside decisions here and is never fed back to the model.
@@ -29,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .request_files import compact
 from .types import EmbodimentSpec, ImageArray, ModelReply, Observation, Progress
 
 if TYPE_CHECKING:
@@ -371,12 +373,18 @@ class EpisodeArtifacts:
         self._writer: Format.Writer | None = None
         self._frames = 0
         self._progress: list[dict[str, Any]] = []
+        self._last_request: tuple[int, dict[str, Any]] | None = None
 
     # Per-call files are compact and not fsynced: an episode a crash interrupts is run again from
     # its start (its directory is replaced), so only results.jsonl has to survive a power cut.
+    # Each request after an episode's first is stored as a delta against the previous one (see
+    # request_files); request_files.read_requests gives them back as sent.
     def request(self, index: int, request: Any) -> None:
-        atomic_write_json(self.dir / "requests" / f"{index:04d}.json", request.to_json(blob_dir=self.blobs),
-                          durable=False, indent=None)
+        data = request.to_json(blob_dir=self.blobs)
+        base = self._last_request
+        stored = compact(base[1] if base else None, base[0] if base else None, data)
+        atomic_write_json(self.dir / "requests" / f"{index:04d}.json", stored, durable=False, indent=None)
+        self._last_request = (index, data)
 
     def reply(self, index: int, reply: ModelReply) -> None:
         data = {

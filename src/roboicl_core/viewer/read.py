@@ -14,6 +14,7 @@ from typing import Any
 from .. import request_diff
 from ..artifacts import read_jsonl
 from ..grammar import END_OF_REFERENCE
+from ..request_files import read_requests
 
 PAGE = "viewer.html"
 ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
@@ -254,8 +255,9 @@ def load_episode(run_dir: str | os.PathLike[str], key: str, row: dict[str, Any] 
                       if p.stem.isdigit()} | {i for i in receipts if i >= 0})
     calls = []
     previous: dict[str, Any] | None = None
+    requests = read_requests(ep_dir)
     for i in indices:
-        req = _read_json(ep_dir / "requests" / f"{i:04d}.json")
+        req = requests.get(i)
         call = CallView(i, parse_request(req) if isinstance(req, dict) else None,
                         _read_json(ep_dir / "replies" / f"{i:04d}.json"), receipts.get(i, []))
         if isinstance(req, dict):
