@@ -196,11 +196,11 @@ def pixel_key(images: Mapping[str, ImageArray], spec: EmbodimentSpec, quality: i
 
 
 class ImageCache:
-    """Encoded mosaics keyed by the SHA-256 of their raw pixels (LRU-bounded).
+    """Encoded mosaics keyed by the SHA-256 of their raw pixels (LRU-bounded), for TRAIN frames.
 
-    ``encode_observation`` also memoises by observation identity, so building a request from
-    observations the cache has already seen costs a dictionary lookup, not a hash of megabytes of
-    pixels. This relies on ``Observation`` being a frozen snapshot: its image arrays must not be
+    ``encode_observation`` (LIVE frames) memoises by observation identity instead, so building a
+    request from observations the cache has already seen costs a dictionary lookup, not a hash of
+    megabytes of pixels. This relies on ``Observation`` being a frozen snapshot: its image arrays must not be
     written after the observation is handed out (an embodiment that renders into a reused buffer
     must copy it into the observation).
     """
@@ -225,16 +225,19 @@ class ImageCache:
             self.hits += 1
             return found
         self.misses += 1
-        jpeg = encode_jpeg(mosaic(images, spec), self.quality)
-        width, height = mosaic_size(spec)
-        encoded = EncodedImage(jpeg, hashlib.sha256(jpeg).hexdigest(), width, height)
+        encoded = self._encode(images, spec)
         self._by_content[key] = encoded
         while len(self._by_content) > self.max_entries:
             self._by_content.popitem(last=False)
         return encoded
 
+    def _encode(self, images: Mapping[str, ImageArray], spec: EmbodimentSpec) -> EncodedImage:
+        jpeg = encode_jpeg(mosaic(images, spec), self.quality)
+        width, height = mosaic_size(spec)
+        return EncodedImage(jpeg, hashlib.sha256(jpeg).hexdigest(), width, height)
+
     def encode_observation(self, observation: Observation, spec: EmbodimentSpec) -> EncodedImage:
-        """``encode(observation.images)``, memoised on the observation object itself."""
+        """The mosaic of ``observation.images`` as a JPEG, memoised on the observation object itself."""
         oid = id(observation)
         memo = self._by_identity.get(oid)
         if memo is not None and memo[0]() is observation and memo[1] == spec.name:
@@ -245,7 +248,10 @@ class ImageCache:
                 f"observation at step {observation.step} was taken without rendering; decision "
                 f"points need observe(render=True)."
             )
-        encoded = self.encode(observation.images, spec)
+        # A LIVE frame is encoded without the content lookup: hashing its 2.7 MB of pixels cost as
+        # much as half an encode, and no LIVE frame of a measured episode ever matched another's.
+        self.misses += 1
+        encoded = self._encode(observation.images, spec)
         ref = weakref.ref(observation, lambda r: self._forget(oid, r))
         self._by_identity[oid] = (ref, spec.name, encoded)
         return encoded
