@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -119,48 +120,9 @@ class KinematicChain:
         and slide on the path. Unselected joints on the path stay at ``qpos0``.
         """
         root_id = _mj_body_id(model, root_body)
-        tip_id = _mj_body_id(model, tip_body)
-        path = [tip_id]
-        while path[-1] != root_id:
-            parent = int(model.body_parentid[path[-1]])
-            if path[-1] == 0:
-                raise ValueError(
-                    f"tip body {tip_body!r} is not below root body {root_body!r}; pick the arm's base "
-                    "body as root_body and a body of the same arm as tip_body"
-                )
-            path.append(parent)
-        path.reverse()  # root ... tip
-
-        # Bodies above the root are static: compose their offsets at qpos0.
-        base = pin.SE3.Identity()
-        above = []
-        b = int(model.body_parentid[root_id])
-        while b != 0:
-            above.append(b)
-            b = int(model.body_parentid[b])
-        for b in reversed(above):
-            base = base * _se3(model.body_quat[b], model.body_pos[b])
-
-        chain_joints: list[int] = []
-        for b in path:
-            adr, num = int(model.body_jntadr[b]), int(model.body_jntnum[b])
-            chain_joints.extend(range(adr, adr + num))
-        names_on_path = [model.joint(j).name for j in chain_joints]
-        if joint_names is None:
-            selected = [
-                j for j in chain_joints if int(model.jnt_type[j]) in (_MJ_HINGE, _MJ_SLIDE)
-            ]
-            joint_names = [model.joint(j).name for j in selected]
-        else:
-            joint_names = list(joint_names)
-            unknown = [n for n in joint_names if n not in names_on_path]
-            if unknown:
-                raise ValueError(
-                    f"joints {unknown} are not on the path {root_body!r} -> {tip_body!r}; "
-                    f"the joints there are {names_on_path}"
-                )
-        if not joint_names:
-            raise ValueError(f"no hinge or slide joint between {root_body!r} and {tip_body!r}")
+        path = _mj_body_path(model, root_id, _mj_body_id(model, tip_body), root_body, tip_body)
+        base = _mj_static_base(model, root_id)
+        joint_names = _mj_chain_joints(model, path, joint_names, root_body, tip_body)
 
         pm = pin.Model()
         parent_joint = 0
@@ -176,16 +138,7 @@ class KinematicChain:
                 if name not in joint_names:
                     continue  # frozen at qpos0, where every MuJoCo joint is the identity
                 jtype = int(model.jnt_type[j])
-                axis = np.asarray(model.jnt_axis[j], dtype=float)
-                if jtype == _MJ_HINGE:
-                    jmodel = pin.JointModelRevoluteUnaligned(axis)
-                elif jtype == _MJ_SLIDE:
-                    jmodel = pin.JointModelPrismaticUnaligned(axis)
-                else:
-                    raise ValueError(
-                        f"joint {name!r} is a free or ball joint; only hinge and slide joints can be "
-                        "IK joints (leave it out of joint_names)"
-                    )
+                jmodel = _mj_pin_joint(model, j, name)
                 # MuJoCo rotates a hinge about an axis through jnt_pos (body frame) by qpos - qpos0.
                 anchor = pin.SE3(np.eye(3), np.asarray(model.jnt_pos[j], dtype=float))
                 parent_joint = pm.addJoint(parent_joint, jmodel, pending * anchor, name)
@@ -299,6 +252,16 @@ class KinematicChain:
         """``q`` clipped to the joint limits."""
         return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
 
+    def _look(self, qp: FloatArray, p_t: FloatArray, R_t: FloatArray) -> tuple[FloatArray, float, float, float, pin.SE3]:
+        """The pose error at ``qp`` (leaving the Jacobians computed): e, weighted, position, rotation, pose."""
+        pin.computeJointJacobians(self.model, self.data, qp)
+        M = pin.updateFramePlacement(self.model, self.data, self.frame_id)
+        e = np.empty(6)
+        e[:3] = p_t - M.translation
+        e[3:] = pin.log3(R_t @ M.rotation.T)
+        pe, re = math.sqrt(e[:3] @ e[:3]), math.sqrt(e[3:] @ e[3:])
+        return e, math.hypot(pe, _ROTATION_WEIGHT * re), pe, re, M
+
     def solve(
         self,
         target_pose7: ArrayLike,
@@ -344,16 +307,7 @@ class KinematicChain:
         if posture is not None and self.nq > 6:
             rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
         model, data, fid = self.model, self.data, self.frame_id
-
-        def look(qp: FloatArray) -> tuple[FloatArray, float, float, float, pin.SE3]:
-            pin.computeJointJacobians(model, data, qp)
-            M = pin.updateFramePlacement(model, data, fid)
-            e = np.empty(6)
-            e[:3] = p_t - M.translation
-            e[3:] = pin.log3(R_t @ M.rotation.T)
-            pe, re = math.sqrt(e[:3] @ e[:3]), math.sqrt(e[3:] @ e[3:])
-            return e, math.hypot(pe, _ROTATION_WEIGHT * re), pe, re, M
-
+        look = partial(self._look, p_t=p_t, R_t=R_t)
         qp = self._to_pin(seed)
         e, err, pos_err, rot_err, M = look(qp)
         J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
@@ -405,6 +359,71 @@ def limit_blas_threads() -> None:
     except Exception:  # pragma: no cover - threadpoolctl is a dependency; run unlimited without it
         pass
 
+
+def _mj_body_path(model: Any, root_id: int, tip_id: int, root_body: str, tip_body: str) -> list[int]:
+    """Body ids from ``root_id`` down to ``tip_id``."""
+    path = [tip_id]
+    while path[-1] != root_id:
+        parent = int(model.body_parentid[path[-1]])
+        if path[-1] == 0:
+            raise ValueError(
+                f"tip body {tip_body!r} is not below root body {root_body!r}; pick the arm's base "
+                "body as root_body and a body of the same arm as tip_body"
+            )
+        path.append(parent)
+    path.reverse()  # root ... tip
+    return path
+
+
+def _mj_static_base(model: Any, root_id: int) -> Any:
+    """The root body's parent frame in the world: bodies above the root are static, composed at qpos0."""
+    base = pin.SE3.Identity()
+    above = []
+    b = int(model.body_parentid[root_id])
+    while b != 0:
+        above.append(b)
+        b = int(model.body_parentid[b])
+    for b in reversed(above):
+        base = base * _se3(model.body_quat[b], model.body_pos[b])
+    return base
+
+
+def _mj_chain_joints(model: Any, path: Sequence[int], joint_names: Sequence[str] | None,
+                     root_body: str, tip_body: str) -> list[str]:
+    """The IK joints: ``joint_names`` checked against the path, or every hinge and slide on it."""
+    chain_joints: list[int] = []
+    for b in path:
+        adr, num = int(model.body_jntadr[b]), int(model.body_jntnum[b])
+        chain_joints.extend(range(adr, adr + num))
+    names_on_path = [model.joint(j).name for j in chain_joints]
+    if joint_names is None:
+        selected = [j for j in chain_joints if int(model.jnt_type[j]) in (_MJ_HINGE, _MJ_SLIDE)]
+        names = [model.joint(j).name for j in selected]
+    else:
+        names = list(joint_names)
+        unknown = [n for n in names if n not in names_on_path]
+        if unknown:
+            raise ValueError(
+                f"joints {unknown} are not on the path {root_body!r} -> {tip_body!r}; "
+                f"the joints there are {names_on_path}"
+            )
+    if not names:
+        raise ValueError(f"no hinge or slide joint between {root_body!r} and {tip_body!r}")
+    return names
+
+
+def _mj_pin_joint(model: Any, j: int, name: str) -> Any:
+    """Pinocchio's model of MuJoCo joint ``j`` (a hinge or a slide about its own axis)."""
+    jtype = int(model.jnt_type[j])
+    axis = np.asarray(model.jnt_axis[j], dtype=float)
+    if jtype == _MJ_HINGE:
+        return pin.JointModelRevoluteUnaligned(axis)
+    if jtype == _MJ_SLIDE:
+        return pin.JointModelPrismaticUnaligned(axis)
+    raise ValueError(
+        f"joint {name!r} is a free or ball joint; only hinge and slide joints can be "
+        "IK joints (leave it out of joint_names)"
+    )
 
 def _mj_body_id(model: Any, name: str) -> int:
     try:

@@ -73,9 +73,6 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
     except ImportError as exc:
         raise ImportError("the Rerun export needs rerun-sdk; install the extra: "
                           "pip install 'roboicl[rerun]'") from exc
-    import numpy as np
-    from PIL import Image  # a dependency of rerun-sdk
-
     run_dir = check_run_dir(run_dir)
     if not (run_dir / "episodes" / key).is_dir():
         known = ", ".join(sorted(p.name for p in (run_dir / "episodes").glob("*") if p.is_dir())) or "none"
@@ -86,13 +83,26 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
     if first is None:
         raise ValueError(f"episode {key!r} has no stored requests to export.")
     out = Path(out) if out is not None else view.dir / "episode.rrd"
-    tiles = camera_tiles(view.spec)
-    prefixes = state_prefixes(view.spec, view.arms)
 
     rec = rr.RecordingStream("roboicl", recording_id=f"{run_dir.resolve().name}/{key}")
     rec.save(out)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("transcript/instructions", rr.TextDocument(first.instructions), static=True)
+
+    _log_observations(rec, rr, view, run_dir, camera_tiles(view.spec), state_prefixes(view.spec, view.arms))
+    _log_commands(rec, rr, view)
+    _log_progress(rec, rr, view)
+    _log_transcript(rec, rr, view)
+    rec.flush(blocking=True)
+    rec.disconnect()
+    return out
+
+
+def _log_observations(rec: Any, rr: Any, view: EpisodeView, run_dir: Path, tiles: Sequence[tuple[str, int, int]],
+                      prefixes: dict[str, str]) -> None:
+    """Each observed step: the camera tiles and the measured EE pose and path of every arm."""
+    import numpy as np
+    from PIL import Image  # a dependency of rerun-sdk
 
     observed: dict[int, Item] = {}
     for call in view.calls:
@@ -124,6 +134,9 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
             for i, axis in enumerate("xyz"):
                 rec.log(f"pose/{arm}/{axis}/measured", rr.Scalars(pose[i]))
 
+
+def _log_commands(rec: Any, rr: Any, view: EpisodeView) -> None:
+    """The commanded EE poses (integrated from the executed rows) and gripper targets."""
     for arm, entries in commanded_poses(view).items():
         trail: list[list[float]] = []
         for step, pose, grip in entries:
@@ -137,6 +150,9 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
                 rec.log(f"pose/{arm}/{axis}/commanded", rr.Scalars(pose[i]))
             rec.log(f"gripper/{arm}/target", rr.Scalars(grip))
 
+
+def _log_progress(rec: Any, rr: Any, view: EpisodeView) -> None:
+    """The privileged score per step and each stage when first reached."""
     reached: set[str] = set()
     for p in view.progress:
         rec.set_time("step", sequence=int(p.get("step", 0)))
@@ -146,6 +162,9 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
                 reached.add(stage)
                 rec.log("score/stages", rr.TextLog(f"stage reached: {stage} (score {p.get('score')})"))
 
+
+def _log_transcript(rec: Any, rr: Any, view: EpisodeView) -> None:
+    """Per call: the request, the reply, the receipts and the act matrix as text."""
     for call in view.calls:
         if call.request is None:
             continue
@@ -168,9 +187,6 @@ def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLi
             "```json\n" + json.dumps({"actions": call.actions, "execution_note": call.note,
                                       "receipts": [r for _, r in call.receipts]}, indent=1) + "\n```",
             media_type="text/markdown"))
-    rec.flush(blocking=True)
-    rec.disconnect()
-    return out
 
 
 def _xyzw(pose: Sequence[float]) -> list[float]:
