@@ -34,7 +34,7 @@ class ExpertRollout:
 def run_expert(embodiment, task: TaskSpec, layout: int, *, horizon: int = 10, seed: int = 0,
                step_limit: int | None = None, max_rejections: int = 20) -> ExpertRollout:
     """One episode of ``task`` on ``layout`` driven by the embodiment's scripted expert."""
-    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    spec = embodiment.spec.for_task(task)
     limit = step_limit or task.step_limit
     obs = embodiment.reset(task, layout, seed)
     expert = embodiment.expert()

@@ -192,7 +192,7 @@ def _export(settings: RunSettings) -> None:
     embodiment = plugins.registry().get("embodiment", settings.embodiment)(**settings.embodiment_options)
     try:
         for task in settings.tasks:
-            spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+            spec = embodiment.spec.for_task(task)
             trajectories = store.load(task.embodiment, task.name, spec, opts.get("episodes"))
             fmt = opts["format"]
             suffix = ".hdf5" if fmt == "robomimic" else ""

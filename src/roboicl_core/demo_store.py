@@ -403,7 +403,7 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
     from .images import encode_jpeg
     from .types import ActionChunk
 
-    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    spec = embodiment.spec.for_task(task)
     limit = step_limit or task.step_limit
     obs = embodiment.reset(task, layout, seed)
     expert = embodiment.expert()

@@ -433,7 +433,7 @@ def build_train_bundle(
 ) -> TrainBundle:
     """K demonstrations × J windows as TRAIN records for the fixed request prefix.
 
-    ``spec`` must already carry the task's bound overrides (``spec.with_bounds``): validity and
+    ``spec`` must already carry the task's bound overrides (``spec.for_task``): validity and
     the LIVE contract are checked against it. ``method`` is ``uniform`` (the paper's main rule),
     ``terminal_fallback`` or ``gripper_events``.
     """

@@ -272,7 +272,7 @@ class EpisodeLoop:
         self.rec: EpisodeRecorder = recorder or NullRecorder()
         self.before_act, self.prefix_check, self.gate = before_act, prefix_check, gate
         self.rate_limit = rate_limit  # ratelimit.SharedRateLimit: waits until the provider budget allows a call
-        self.spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+        self.spec = embodiment.spec.for_task(task)
         self.step_limit = settings.step_limit or task.step_limit
         self.horizon = resolve_horizon(settings.horizon, self.step_limit)
         self.plan_rows = self.horizon if settings.plan_rows is None else int(settings.plan_rows)

@@ -271,7 +271,7 @@ class EpisodeRunner:
             if self.settings.shots:
                 if self.embodiment is None:
                     self.embodiment = self.make_embodiment()
-                spec = self.embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+                spec = self.embodiment.spec.for_task(task)
             self.trains[task.name] = build_train(self.settings, task, spec, horizon, self.make_embodiment,
                                                  self.progress)
         return self.trains[task.name]

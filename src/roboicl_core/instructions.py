@@ -40,7 +40,7 @@ def instructions_text(
     ``plan_rows`` above ``horizon`` the model predicts a longer plan of which ``horizon`` rows run
     per segment (action reuse); ``None`` or ``horizon`` keeps the one-segment text unchanged.
     """
-    spec = spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    spec = spec.for_task(task)
     return "\n\n".join([
         *_robot_rules(spec, task),
         *_action_rules(spec, horizon, plan_rows, step_limit),

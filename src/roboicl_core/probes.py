@@ -38,7 +38,7 @@ class ProbeResult:
 def bound_probe(embodiment: Embodiment, task: TaskSpec, arm: int, axis: int, fraction: float, *, calls: int = 12,
                 horizon: int = 5, layout: int = 0, seed: int = 0) -> ProbeResult:
     """Send ``calls`` chunks of ``horizon`` rows at ``fraction`` of the bound along ``AXES[axis]``."""
-    spec = embodiment.spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+    spec = embodiment.spec.for_task(task)
     obs = embodiment.reset(task, layout, seed)
     executor = Executor(embodiment, spec, horizon)
     bound = spec.max_translation_m if axis < 3 else spec.max_rotation_rad

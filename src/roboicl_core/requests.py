@@ -339,7 +339,7 @@ class RequestBuilder:
             )
         if max_steps < 1:
             raise ValueError(f"step limit T={max_steps} is not valid; it must be >= 1.")
-        self.spec = spec.with_bounds(task.max_translation_m, task.max_rotation_rad)
+        self.spec = spec.for_task(task)
         self.task = task
         self.horizon = int(horizon)
         self.plan_rows = self.horizon if plan_rows is None else int(plan_rows)

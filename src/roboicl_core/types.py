@@ -17,7 +17,7 @@ Conventions used throughout:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -120,17 +120,17 @@ class EmbodimentSpec:
         """Columns of arm ``index`` in an action row."""
         return slice(ARM_ACTION_WIDTH * index, ARM_ACTION_WIDTH * (index + 1))
 
-    def with_bounds(
-        self, max_translation_m: float | None = None, max_rotation_rad: float | None = None
-    ) -> EmbodimentSpec:
+    def with_bounds(self, max_translation_m: float | None = None, max_rotation_rad: float | None = None) -> EmbodimentSpec:
         """A copy with per-task overrides of the per-step bounds."""
-        from dataclasses import replace
-
         return replace(
             self,
             max_translation_m=self.max_translation_m if max_translation_m is None else max_translation_m,
             max_rotation_rad=self.max_rotation_rad if max_rotation_rad is None else max_rotation_rad,
         )
+
+    def for_task(self, task: TaskSpec) -> EmbodimentSpec:
+        """This spec with ``task``'s bound overrides: the bounds its instructions state and its executor enforces."""
+        return self.with_bounds(task.max_translation_m, task.max_rotation_rad)
 
 
 # --------------------------------------------------------------------------------------------------
