@@ -235,8 +235,8 @@ def test_calls_saved_accounting(arm):
     settings = RunSettings(
         command="run", embodiment="toy", embodiment_options={}, tasks=(REACH_TASK,), model="list",
         model_options={}, memory="anchored", memory_options={}, gate="script", gate_options={}, shots=0,
-        blocks_per_demo=12, memory_slots=5, horizon=H, layouts=(0,), seed=0, image_cap=50,
-        max_corrections=2, episodes=1, step_limit=2 * P, demo_store="", run_dir="", video=False, plan_rows=P,
+        blocks_per_demo=12, layouts=(0,), seed=0, episodes=1, demo_store="", run_dir="", video=False,
+        episode=EpisodeSettings(horizon=H, slots=5, image_cap=50, max_corrections=2, step_limit=2 * P, plan_rows=P),
     )
     row = result_row(gated, settings, "k", "fp", False)
     assert (row["model_calls"], row["reused_steps"], row["gate_calls"], row["gate_approvals"]) == (2, 20, 4, 4)

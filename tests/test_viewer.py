@@ -78,9 +78,9 @@ def run_dir(tmp_path_factory) -> Path:
     settings = RunSettings(
         command="run", embodiment="toy_arm", embodiment_options={}, tasks=(REACH_TASK,), model="scripted",
         model_options={"name_override": "flaky-scripted"}, memory="anchored", memory_options={},
-        gate="none", gate_options={}, shots=1, blocks_per_demo=2, memory_slots=3, horizon=2,
-        layouts=(LAYOUT,), seed=0, image_cap=50, max_corrections=2, episodes=1, step_limit=None,
-        demo_store=str(root / "demos"), run_dir=str(root), video=True)
+        gate="none", gate_options={}, shots=1, blocks_per_demo=2,
+        episode=EpisodeSettings(horizon=2, slots=3, image_cap=50, max_corrections=2, step_limit=None),
+        layouts=(LAYOUT,), seed=0, episodes=1, demo_store=str(root / "demos"), run_dir=str(root), video=True)
     append_jsonl(root / "results.jsonl", result_row(result, settings, KEY, "test", privileged=True))
     write_reports(root)
     assert result.success and result.rejected_calls == 2  # the fixture is what the tests think it is

@@ -32,7 +32,7 @@ from .artifacts import (
 from .budget import RunBudgetReached, run_cost
 from .contracts import Embodiment, EpisodeContext, MemorySelector, Privileged
 from .demo_store import DemoStore, ensure_demonstrations
-from .episode import EpisodeResult, EpisodeSettings, run_episode
+from .episode import EpisodeResult, run_episode
 from .horizon import resolve_horizon
 from .settings import RunSettings
 from .types import TaskSpec
@@ -292,10 +292,7 @@ class EpisodeRunner:
             result = run_episode(
                 self.embodiment, task, layout, settings.seed, self._model,
                 cast(MemorySelector, self._selector),  # prepare() built it
-                EpisodeSettings(horizon=settings.horizon, slots=settings.memory_slots,
-                                step_limit=settings.step_limit, image_cap=settings.image_cap,
-                                max_corrections=settings.max_corrections, plan_rows=settings.plan_rows,
-                                max_reused_segments=settings.max_reused_segments, budget=settings.budget),
+                settings.episode,
                 train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
                 episode_id=key, prefix_check=prefix_is_stable, gate=self._gate, rate_limit=self.rate_limit,
             )

@@ -14,6 +14,7 @@ from typing import Any, cast
 
 from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
+from .episode import EpisodeSettings
 from .horizon import resolve_horizon
 from .options import OptionError, check_options
 from .plugins import Registry, UnknownPluginError
@@ -41,14 +42,12 @@ class RunSettings:
     gate_options: dict[str, Any]
     shots: int
     blocks_per_demo: int
-    memory_slots: int
-    horizon: int | str
+    episode: EpisodeSettings
+    """What each episode runs with (H, B, the image cap, step limit, corrections, plan rows, budget),
+    handed to the episode loop as it is; the flat names below (``horizon``, ``memory_slots``...) read it."""
     layouts: tuple[int, ...]
     seed: int
-    image_cap: int
-    max_corrections: int
     episodes: int
-    step_limit: int | None
     demo_store: str
     run_dir: str
     video: bool
@@ -58,12 +57,6 @@ class RunSettings:
     """``record +append=true``: record ``episodes`` more demonstrations than those stored."""
     repair: bool = False
     """``record +repair=true``: first keep a damaged store's good demonstrations (``DemoStore.repair``)."""
-    plan_rows: int | None = None
-    """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
-    max_reused_segments: int | None = None
-    """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
-    budget: Budget = field(default_factory=Budget)
-    """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
     blocks_auto: bool = False
     """``blocks_per_demo=auto``: J may be lowered to what a short demonstration holds."""
     concurrency: int = 1
@@ -84,6 +77,44 @@ class RunSettings:
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.step_limit or task.step_limit
+
+    @property
+    def horizon(self) -> int | str:
+        """H: rows executed per act call (``auto``: from the task's step limit)."""
+        return self.episode.horizon
+
+    @property
+    def memory_slots(self) -> int:
+        """B: LIVE interactions shown per request."""
+        return self.episode.slots
+
+    @property
+    def image_cap(self) -> int:
+        return self.episode.image_cap
+
+    @property
+    def max_corrections(self) -> int:
+        return self.episode.max_corrections
+
+    @property
+    def step_limit(self) -> int | None:
+        """The step limit of every task (``None``: each task's own)."""
+        return self.episode.step_limit
+
+    @property
+    def plan_rows(self) -> int | None:
+        """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
+        return self.episode.plan_rows
+
+    @property
+    def max_reused_segments(self) -> int | None:
+        """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
+        return self.episode.max_reused_segments
+
+    @property
+    def budget(self) -> Budget:
+        """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
+        return self.episode.budget
 
     @property
     def extra(self) -> dict[str, Any]:
@@ -403,13 +434,14 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         raise ConfigError(f"tasks={names} names a task twice; each task runs once, list it once.")
     return RunSettings(
         command=command, embodiment=emb_name, embodiment_options=emb_opts, tasks=tasks, **chosen,
-        shots=shots, blocks_per_demo=blocks, memory_slots=slots, horizon=horizon, layouts=layouts, seed=seed,
-        image_cap=_int(cfg, "image_cap", 1), max_corrections=_int(cfg, "max_corrections", 0),
+        shots=shots, blocks_per_demo=blocks, layouts=layouts, seed=seed,
+        episode=EpisodeSettings(horizon=horizon, slots=slots, step_limit=step_limit,
+                                image_cap=_int(cfg, "image_cap", 1), max_corrections=_int(cfg, "max_corrections", 0),
+                                plan_rows=plan_rows, max_reused_segments=max_reused, budget=_budget(cfg.get("budget"))),
         episodes=_int(cfg, "episodes", 0 if cfg.get("repair") else 1),  # repair alone may record none
-        step_limit=step_limit, demo_store=str(cfg.get("demo_store")), run_dir=str(cfg.get("run_dir", ".")),
+        demo_store=str(cfg.get("demo_store")), run_dir=str(cfg.get("run_dir", ".")),
         video=video, window_method=cfg.get("window_method") or "uniform", append=_flag(cfg, "append"),
-        repair=_flag(cfg, "repair"), plan_rows=plan_rows,
-        max_reused_segments=max_reused, budget=_budget(cfg.get("budget")), blocks_auto=j in ("auto", None),
+        repair=_flag(cfg, "repair"), blocks_auto=j in ("auto", None),
         concurrency=_int(cfg, "concurrency", 1, default=1), export=export, tracking=tracking,
         executor=executor, executor_options=executor_options,
     )
