@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roboicl_core.execution import Executor, parse_act
-from roboicl_core.types import InvalidActionReceipt, Progress, TaskSpec
+from roboicl_core.types import ControllerEvent, InvalidActionReceipt, Progress, TaskSpec
 
 
 @dataclass
@@ -26,7 +26,7 @@ class ExpertRollout:
     rejected: int
     interrupted: int
     stage_history: list[tuple[str, int]] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)
+    events: list[ControllerEvent] = field(default_factory=list)
     wall_s: float = 0.0
     """Wall time of the control loop (planning, validation, IK, physics), without the reset."""
 
@@ -41,7 +41,7 @@ def run_expert(embodiment, task: TaskSpec, layout: int, *, horizon: int = 10, se
     expert.reset()
     executor = Executor(embodiment, spec, horizon)
     chunks = rejected = interrupted = 0
-    events: list[dict] = []
+    events: list[ControllerEvent] = []
     t0 = time.perf_counter()
 
     def stop(step: int) -> bool:

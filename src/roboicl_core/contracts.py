@@ -241,6 +241,8 @@ class GateContext:
     state: RobotState
     latest_tracking: Mapping[str, Any]
     controller_events: Sequence[Mapping[str, Any]]
+    """The segment's controller events as the receipt's JSON objects (``ControllerEvent.to_json()``); the episode
+    loop asks a gate only after an event-free segment."""
     execution_note: str
     remaining_rows: FloatArray
     segment_length: int

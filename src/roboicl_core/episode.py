@@ -174,7 +174,7 @@ class PlanReuse:
         return GateContext(
             state=seg.observation.state,
             latest_tracking=seg.receipt.latest_tracking,
-            controller_events=list(seg.receipt.controller_events or []),
+            controller_events=[e.to_json() for e in seg.receipt.controller_events or []],
             execution_note=chunk.note,
             remaining_rows=chunk.rows[offset:].copy(),
             segment_length=self.horizon,

@@ -37,6 +37,7 @@ from .types import (
     ActionChunk,
     ArmCommand,
     ArmSpec,
+    ControllerEvent,
     EmbodimentSpec,
     ExecutionReceipt,
     FloatArray,
@@ -52,6 +53,9 @@ TRACKING_CONSECUTIVE = 2
 ADMISSIBLE_SCALE_BISECTIONS = 7
 
 TRACKING_REASON = "Two consecutive large arm target residuals; reobserve and replan."
+#: What a local safety hold commands (its controller event and the hold's receipt say so).
+HOLD_ARM_TARGETS = "copied from the latest observed joint state"
+HOLD_GRIPPER_TARGETS = "copied from the latest observed commanded state"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -222,7 +226,7 @@ class Executor:
         poses = {a.name: np.asarray(observation.state.arms[a.name].ee_pose, float) for a in spec.arms}
         previous: dict[str, FloatArray] | None = None  # last accepted joint targets
         steps: list[StepRecord] = []
-        events: list[dict[str, Any]] = []
+        events: list[ControllerEvent] = []
         last_obs = idle
         over_in_a_row = 0
         rejected = interrupted = terminal = False
@@ -254,13 +258,8 @@ class Executor:
                 terminal = True
             remaining = dispatched - (k + 1)
             if self.tracking_guard and over_in_a_row >= TRACKING_CONSECUTIVE and remaining > 0:
-                events.append(
-                    {
-                        "type": "chunk_interrupted_tracking_error",
-                        "discarded_commands": remaining,
-                        "reason": TRACKING_REASON,
-                    }
-                )
+                events.append(ControllerEvent("chunk_interrupted_tracking_error", discarded_commands=remaining,
+                                              reason=TRACKING_REASON))
                 interrupted = True
             if terminal or interrupted:
                 break
@@ -277,7 +276,7 @@ class Executor:
                              "rows from parse_act")
         return rows
 
-    def _veto(self, chunk: ActionChunk, observation: Observation, dispatched: int) -> dict[str, Any] | None:
+    def _veto(self, chunk: ActionChunk, observation: Observation, dispatched: int) -> ControllerEvent | None:
         """The ``action_vetoed`` event when a ``roboicl_before_act`` plugin refuses the chunk."""
         if self.before_act is None:
             return None
@@ -287,7 +286,7 @@ class Executor:
         if reason is None:
             return None
         text = str(reason).strip() or "vetoed by a safety plugin that gave no reason"
-        return {"type": "action_vetoed", "rejected_action_executed": False, "reason": text}
+        return ControllerEvent("action_vetoed", rejected_action_executed=False, reason=text)
 
     def _row_commands(self, row: FloatArray, poses: Mapping[str, FloatArray]
                       ) -> tuple[dict[str, ArmCommand], dict[str, float], dict[str, FloatArray], list[dict[str, Any]]]:
@@ -313,7 +312,7 @@ class Executor:
 
     def _joint_targets(self, k: int, dispatched: int, row: FloatArray, poses: Mapping[str, FloatArray],
                        commands: Mapping[str, ArmCommand], previous: dict[str, FloatArray] | None
-                       ) -> tuple[dict[str, FloatArray], dict[str, Any] | None]:
+                       ) -> tuple[dict[str, FloatArray], ControllerEvent | None]:
         """IK for the row's commands (seeded from the last accepted targets) through the continuity guard.
 
         Returns the joint targets, or the refusal event of row ``k`` (a joint jump names its largest
@@ -359,14 +358,8 @@ class Executor:
         reached = start + 1
         obs = replace(self.embodiment.observe(render=False), step=reached)
         tracking = tracking_residual(spec, commands, obs.state, joint_targets)
-        event: dict[str, Any] = {
-            "type": "local_safety_hold",
-            "executed": True,
-            "arm_targets": "copied from the latest observed joint state",
-            "gripper_targets": "copied from the latest observed commanded state",
-        }
-        if reason:
-            event["reason"] = reason
+        event = ControllerEvent("local_safety_hold", executed=True, arm_targets=HOLD_ARM_TARGETS,
+                                gripper_targets=HOLD_GRIPPER_TARGETS, reason=reason or None)
         terminal = bool(should_stop(reached)) if should_stop is not None else False
         return self._result(
             start, 1, 1, [StepRecord(reached, commands, joint_targets, tracking)], [event], obs,
@@ -493,14 +486,9 @@ class Executor:
         return False
 
     @staticmethod
-    def _rejection(kind: str, index: int, dispatched: int, violations: list[dict[str, Any]]) -> dict[str, Any]:
-        return {
-            "type": kind,
-            "rejected_action_executed": False,
-            "action_index": index,
-            "discarded_commands": dispatched - index,
-            "violations": violations,
-        }
+    def _rejection(kind: str, index: int, dispatched: int, violations: list[dict[str, Any]]) -> ControllerEvent:
+        return ControllerEvent(kind, rejected_action_executed=False, action_index=index,
+                               discarded_commands=dispatched - index, violations=tuple(violations))
 
     def _result(
         self,
@@ -508,7 +496,7 @@ class Executor:
         predicted: int,
         dispatched: int,
         steps: list[StepRecord],
-        events: list[dict[str, Any]],
+        events: list[ControllerEvent],
         observation: Observation,
         *,
         rejected: bool = False,
@@ -543,6 +531,8 @@ class Executor:
 __all__ = [
     "ACT_FIELDS",
     "BOUND_TOLERANCE",
+    "HOLD_ARM_TARGETS",
+    "HOLD_GRIPPER_TARGETS",
     "MAX_ARGUMENT_CHARS",
     "MAX_NOTE_CHARS",
     "TRACKING_REASON",

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from .execution import ExecutionResult, refusal_summary
+from .execution import HOLD_ARM_TARGETS, HOLD_GRIPPER_TARGETS, ExecutionResult, refusal_summary
 from .grammar import command_json, ledger_sha256
 from .types import ActCall, ExecutionReceipt, GateJudgment
 
@@ -49,13 +49,8 @@ def merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequ
         return segments[0]
     first, last = segments[0], segments[-1]
     steps = [s for seg in segments for s in seg.steps]
-    events: list[dict[str, Any]] = []
-    for seg, offset in zip(segments, offsets):
-        for event in seg.receipt.controller_events or []:
-            event = dict(event)
-            if offset and isinstance(event.get("action_index"), int):
-                event["action_index"] += offset
-            events.append(event)
+    events = [replace(e, action_index=e.action_index + offset) if offset and e.action_index is not None else e
+              for seg, offset in zip(segments, offsets) for e in seg.receipt.controller_events or []]
     ledger: list[dict[str, Any]] = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
     start = first.receipt.start_step
     receipt = ExecutionReceipt(
@@ -106,8 +101,8 @@ def safety_hold_notice(start: int, reason: str, refused: Sequence[Mapping[str, A
             "type": "local_safety_hold_result",
             "executed": True,
             "executed_step_interval": [start, start + 1],
-            "arm_targets": "copied from the latest observed joint state",
-            "gripper_targets": "copied from the latest observed commanded state",
+            "arm_targets": HOLD_ARM_TARGETS,
+            "gripper_targets": HOLD_GRIPPER_TARGETS,
             "reason": reason,
             "summary": f"The arm is holding still for one step after {len(refused) or 'repeated'} refused "
             f"proposals from step {start}" + (f": {why}." if why else "."),

@@ -16,8 +16,8 @@ Conventions used throughout:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -88,9 +88,7 @@ class EmbodimentSpec:
     """Joint-continuity guard limit (against observed joints and the previous accepted target)."""
     head_camera: str | None = None
     """Camera whose calibration block the model receives (``None``: no calibration block)."""
-    frame_description: str = (
-        "world frame: positions relative to the environment origin, world-aligned axes, metres"
-    )
+    frame_description: str = "world frame: positions relative to the environment origin, world-aligned axes, metres"
     workspace_low: tuple[float, float, float] | None = None
     """Optional axis-aligned workspace box for EE targets (safety check), lower corner."""
     workspace_high: tuple[float, float, float] | None = None
@@ -122,11 +120,8 @@ class EmbodimentSpec:
 
     def with_bounds(self, max_translation_m: float | None = None, max_rotation_rad: float | None = None) -> EmbodimentSpec:
         """A copy with per-task overrides of the per-step bounds."""
-        return replace(
-            self,
-            max_translation_m=self.max_translation_m if max_translation_m is None else max_translation_m,
-            max_rotation_rad=self.max_rotation_rad if max_rotation_rad is None else max_rotation_rad,
-        )
+        return replace(self, max_translation_m=self.max_translation_m if max_translation_m is None else max_translation_m,
+                       max_rotation_rad=self.max_rotation_rad if max_rotation_rad is None else max_rotation_rad)
 
     def for_task(self, task: TaskSpec) -> EmbodimentSpec:
         """This spec with ``task``'s bound overrides: the bounds its instructions state and its executor enforces."""
@@ -314,6 +309,42 @@ class IKResult:
     """The tip pose at ``q`` (``[x, y, z, qw, qx, qy, qz]``): the closest the solve got to the target."""
 
 
+@dataclass(frozen=True, eq=False)
+class ControllerEvent(Mapping[str, Any]):
+    """One guard event of a LIVE receipt: a refused row, an interrupted chunk, a veto or a safety hold.
+
+    A kind sets only its own fields (``None``: absent). ``to_json()`` is the object the model reads, the set fields in
+    field order; the event also reads as that object (a read-only mapping: ``event["type"]``, ``== {...}``).
+    """
+
+    type: str
+    """``action_rejected_ik_continuity``, ``_unreachable`` or ``_workspace``; ``chunk_interrupted_tracking_error``;
+    ``action_vetoed``; ``local_safety_hold``."""
+    executed: bool | None = None
+    rejected_action_executed: bool | None = None
+    action_index: int | None = None
+    """The refused row: an index into the act call's rows (counted across the segments of a gate-reused plan)."""
+    discarded_commands: int | None = None
+    violations: tuple[dict[str, Any], ...] | None = None
+    """Per arm, why the row was refused: ``arm``, ``error`` and its figures."""
+    arm_targets: str | None = None
+    gripper_targets: str | None = None
+    reason: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: list(v) if k == "violations" else v for k, v in out.items() if v is not None}
+
+    def __getitem__(self, key: str) -> Any:
+        return self.to_json()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.to_json())
+
+    def __len__(self) -> int:
+        return len(self.to_json())
+
+
 @dataclass
 class ExecutionReceipt:
     """The result of executing (a prefix of) one action chunk, in the grammar's field order.
@@ -330,7 +361,7 @@ class ExecutionReceipt:
     ledger_sha256: str
     last_submitted_command: dict[str, Any]
     latest_tracking: dict[str, Any]
-    controller_events: list[dict[str, Any]] | None
+    controller_events: list[ControllerEvent] | None
     sampled_steps: list[int]
     terminal: bool | None = False
     source: str = "LIVE"
@@ -350,26 +381,17 @@ class ExecutionReceipt:
         return [0, self.executed_steps - 1] if self.executed_steps > 0 else []
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = {"source": "TRAIN"} if self.source == "TRAIN" else {}
+        out.update(executed_step_interval=[self.start_step, self.end_step], predicted_steps=self.predicted_steps,
+                   dispatched_steps=self.dispatched_steps, executed_steps=self.executed_steps,
+                   unexecuted_steps=self.unexecuted_steps, executed_prediction_indices_inclusive=self.executed_indices,
+                   executed_command_ledger_sha256=self.ledger_sha256, last_submitted_command=self.last_submitted_command,
+                   latest_tracking=self.latest_tracking)
         if self.source == "TRAIN":
-            out["source"] = "TRAIN"
-        out["executed_step_interval"] = [self.start_step, self.end_step]
-        out["predicted_steps"] = self.predicted_steps
-        out["dispatched_steps"] = self.dispatched_steps
-        out["executed_steps"] = self.executed_steps
-        out["unexecuted_steps"] = self.unexecuted_steps
-        out["executed_prediction_indices_inclusive"] = self.executed_indices
-        out["executed_command_ledger_sha256"] = self.ledger_sha256
-        out["last_submitted_command"] = self.last_submitted_command
-        out["latest_tracking"] = self.latest_tracking
-        if self.source == "TRAIN":
-            out["result_state"] = self.result_state
-            out["controller_events"] = None
-            out["sampled_steps"] = self.sampled_steps
-            out["terminal"] = None
-            out["success"] = None
+            out.update(result_state=self.result_state, controller_events=None, sampled_steps=self.sampled_steps,
+                       terminal=None, success=None)
             return out
-        out["controller_events"] = self.controller_events or []
+        out["controller_events"] = [e.to_json() for e in self.controller_events or []]
         if self.reused_steps:
             out["reused_steps"] = self.reused_steps
             out["gate_votes"] = self.gate_votes
@@ -386,22 +408,14 @@ class InvalidActionReceipt:
     observation_step: int
     detail: str
     error: str = "invalid_action_tensor"
-    recovery: str = (
-        "No motion occurred. Correct the tensor from the SAME latest observation; "
-        "do not compensate for unexecuted motion."
-    )
+    recovery: str = ("No motion occurred. Correct the tensor from the SAME latest observation; "
+                     "do not compensate for unexecuted motion.")
 
     executed_steps = 0
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "executed": False,
-            "executed_steps": 0,
-            "observation_step": self.observation_step,
-            "error": self.error,
-            "detail": self.detail[:500],
-            "recovery": self.recovery,
-        }
+        return {"executed": False, "executed_steps": 0, "observation_step": self.observation_step, "error": self.error,
+                "detail": self.detail[:500], "recovery": self.recovery}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -442,24 +456,17 @@ class Interaction:
     def summary(self) -> dict[str, Any]:
         """Execution metadata kept when the interaction is folded into a gap."""
         out: dict[str, Any] = {
-            "executed_steps": self.executed_steps,
-            "predicted_steps": self.predicted_steps,
+            "executed_steps": self.executed_steps, "predicted_steps": self.predicted_steps,
             "discarded_prediction_steps": self.predicted_steps - self.executed_steps,
-            "execution_note": self.execution_note,
-            "controller_interrupted": self.controller_interrupted,
+            "execution_note": self.execution_note, "controller_interrupted": self.controller_interrupted,
         }
         if self.local_safety_hold:
             out["local_safety_hold"] = True
         return out
 
 
-GAP_NOTICE = (
-    "Intermediate actions and observations are not shown. "
-    "Do not infer continuity or task success across this gap."
-)
-GAP_SUMMARY_SCOPE = (
-    "Reported action intent or execution metadata; not verified visual outcome or task success."
-)
+GAP_NOTICE = "Intermediate actions and observations are not shown. Do not infer continuity or task success across this gap."
+GAP_SUMMARY_SCOPE = "Reported action intent or execution metadata; not verified visual outcome or task success."
 
 
 @dataclass(frozen=True)
@@ -475,13 +482,8 @@ class TrajectoryGap:
     """Summaries of the omitted chunks (LIVE), with their verbatim execution notes."""
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "source": self.source,
-            "reason": self.reason,
-            "omitted_action_interval": [self.start, self.end],
-            "interval_convention": "[start,end)",
-            "notice": GAP_NOTICE,
-        }
+        out: dict[str, Any] = {"source": self.source, "reason": self.reason, "omitted_action_interval": [self.start, self.end],
+                               "interval_convention": "[start,end)", "notice": GAP_NOTICE}
         if self.episode_id is not None:
             out["episode_id"] = self.episode_id
         if self.chunks:
@@ -560,16 +562,10 @@ class Usage:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "input_tokens": self.input_tokens,
-            "cached_input_tokens": self.cached_input_tokens,
-            "cache_write_tokens": self.cache_write_tokens,
-            "output_tokens": self.output_tokens,
-            "reasoning_tokens": self.reasoning_tokens,
-            "latency_s": round(self.latency_s, 6),
-            "cost_usd": self.cost_usd,
-            "calls": self.calls,
-            "failed_attempts": self.failed_attempts,
-            "cache_hit_rate": self.cache_hit_rate,
+            "input_tokens": self.input_tokens, "cached_input_tokens": self.cached_input_tokens,
+            "cache_write_tokens": self.cache_write_tokens, "output_tokens": self.output_tokens,
+            "reasoning_tokens": self.reasoning_tokens, "latency_s": round(self.latency_s, 6), "cost_usd": self.cost_usd,
+            "calls": self.calls, "failed_attempts": self.failed_attempts, "cache_hit_rate": self.cache_hit_rate,
             "estimated": self.estimated,
         }
 
