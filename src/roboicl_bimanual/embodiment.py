@@ -12,7 +12,7 @@ from __future__ import annotations
 import atexit
 import math
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 import mujoco
 import numpy as np
@@ -203,9 +203,6 @@ class BimanualEmbodiment:
     # ---------------------------------------------------------------------------------------------
     # Contract
     # ---------------------------------------------------------------------------------------------
-
-    def tasks(self) -> Sequence[TaskSpec]:
-        return TASKS
 
     def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
         """Start ``task`` on layout ``layout``. The simulation is deterministic: ``seed`` changes nothing."""

@@ -42,9 +42,6 @@ class Embodiment(Protocol):
 
     spec: EmbodimentSpec
 
-    def tasks(self) -> Sequence[TaskSpec]:
-        """The tasks this embodiment can run."""
-
     def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
         """Start an episode of ``task`` on a reproducible ``layout``; returns the rendered step-0 observation."""
 

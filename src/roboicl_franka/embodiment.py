@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -36,7 +36,7 @@ from roboicl_core.types import (
 from . import controller
 from . import scene as sc
 from .stages import StageTracker
-from .tasks import TASK_SPECS, FrankaTask, franka_task
+from .tasks import FrankaTask, franka_task
 
 log = logging.getLogger("roboicl.franka")
 
@@ -133,9 +133,6 @@ class FrankaEmbodiment:
     # ---------------------------------------------------------------------------------------------
     # Environment lifecycle
     # ---------------------------------------------------------------------------------------------
-
-    def tasks(self) -> Sequence[TaskSpec]:
-        return TASK_SPECS
 
     def _build(self, task: FrankaTask) -> None:
         self._release()

@@ -17,7 +17,7 @@ import atexit
 import math
 import os
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,6 @@ from .tasks import (  # noqa: E402
     CUBE_HALF_M,
     EMBODIMENT,
     PLACE_TOLERANCE_M,
-    TASKS,
     TASKS_BY_NAME,
     Layout,
     make_layout,
@@ -160,9 +159,6 @@ class ExampleArm:
         _LIVE.add(self)
 
     # ----- contract: episode -----------------------------------------------------------------------
-
-    def tasks(self) -> Sequence[TaskSpec]:
-        return TASKS
 
     def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
         """Start ``task`` on ``layout``. The scene is deterministic per layout: ``seed`` changes nothing."""
