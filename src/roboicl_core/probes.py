@@ -55,7 +55,7 @@ def bound_probe(embodiment: Embodiment, task: TaskSpec, arm: int, axis: int, fra
         executed += result.receipt.executed_steps
         sent += horizon
         if result.receipt.controller_events and not first:
-            first = str(result.receipt.controller_events[0].get("type", ""))
+            first = result.receipt.controller_events[0].type
         residuals += [s.tracking[name]["position_error_m"] for s in result.steps]
         obs = result.observation
     return ProbeResult(executed / sent, float(bound), first, float(np.mean(residuals)) if residuals else float("nan"))

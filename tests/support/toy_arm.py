@@ -6,7 +6,7 @@ plugins use (position actuators, 25 Hz control of 20 x 2 ms substeps, per-step I
 milliseconds per step. One task: ``reach`` (score 100 when the tool is within 2 cm of a target).
 
     arm = ToyArm()                     # at its home pose, step 0, no renderer yet
-    obs = arm.reset(arm.tasks()[0], layout=0, seed=0)
+    obs = arm.reset(arm.task, layout=0, seed=0)
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from collections.abc import Mapping, Sequence  # noqa: E402
+from collections.abc import Mapping  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -128,9 +128,6 @@ class ToyArm:
         self._home()
 
     # ----- episode -------------------------------------------------------------------------------
-
-    def tasks(self) -> Sequence[TaskSpec]:
-        return (self.task,)
 
     def reset(self, task: TaskSpec, layout: int, seed: int) -> Observation:
         rng = np.random.default_rng(layout)
