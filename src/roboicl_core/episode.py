@@ -12,7 +12,6 @@ Approved segments extend the same interaction: one act call, one merged receipt,
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -23,14 +22,7 @@ from .contracts import ActContext, Embodiment, EpisodeInfo, Gate, GateContext, M
 from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
 from .gates import NoGate
 from .horizon import resolve_horizon
-from .receipts import (
-    gate_vote,
-    merge_segments,
-    no_call_notice,
-    notice_json,
-    replayable,
-    safety_hold_notice,
-)
+from .receipts import NoCallReceipt, SafetyHoldReceipt, gate_vote, merge_segments, replayable
 from .requests import Request, RequestBuilder
 from .types import (
     ActCall,
@@ -39,6 +31,7 @@ from .types import (
     Interaction,
     InvalidActionReceipt,
     ModelReply,
+    Notice,
     Observation,
     Progress,
     TaskSpec,
@@ -283,7 +276,7 @@ class EpisodeLoop:
             )
         self.tally = _Tally()
         self.interactions: list[Interaction] = []
-        self.tail: list[Exchange | str] = []
+        self.tail: list[Exchange | NoCallReceipt] = []
         self.pending: list[Exchange] = []  # zero-step exchanges from the current observation
         self.prev_request: Request | None = None
         self.built_on: Observation | None = None  # the current view of the latest request
@@ -383,9 +376,9 @@ class EpisodeLoop:
     def _act(self, reply: ModelReply, index: int) -> bool:
         """Execute the reply's act call, or turn it into a zero-step receipt; True when it moved."""
         if reply.call is None:
-            notice = no_call_notice(self.obs.step, reply.error or "the reply held no act tool call")
+            notice = NoCallReceipt(self.obs.step, reply.error or "the reply held no act tool call")
             self.tail.append(notice)
-            self.rec.receipt(index, json.loads(notice), "no_call")
+            self.rec.receipt(index, notice.to_json(), "no_call")
             self.tally.rejected += 1
             return False
         call: ActCall = reply.call
@@ -404,7 +397,7 @@ class EpisodeLoop:
             return False
         self.rec.receipt(index, exchange.receipt, "execution")
         self._commit(result, [*self.pending, exchange], chunk.note, len(chunk.rows),
-                     notices=tuple(t for t in self.tail if isinstance(t, str)))
+                     notices=tuple(t for t in self.tail if isinstance(t, NoCallReceipt)))
         self.tally.executed_chunks += 1
         return True
 
@@ -422,17 +415,17 @@ class EpisodeLoop:
             f"executed no motion; the limit is {self.settings.max_corrections} corrections."
         )
         hold_result = self.executor.safety_hold(self.obs)
-        refused = [t.receipt if isinstance(t, Exchange) else notice_json(t) for t in self.tail]
-        notice = safety_hold_notice(self.obs.step, reason, refused)
-        self.rec.receipt(index, json.loads(notice), "safety_hold")
+        hold = SafetyHoldReceipt.after(self.obs.step, reason,
+                                       [t.receipt if isinstance(t, Exchange) else t.to_json() for t in self.tail])
+        self.rec.receipt(index, hold.to_json(), "safety_hold")
         self._commit(hold_result, self.pending, "local safety hold", 1, hold=True,
-                     notices=(*[t for t in self.tail if isinstance(t, str)], notice))
+                     notices=(*[t for t in self.tail if isinstance(t, NoCallReceipt)], hold))
         self._should_stop(self.obs.step)
         self.tally.holds += 1
         self.tail, self.pending, self.tally.corrections = [], [], 0
 
     def _commit(self, result: ExecutionResult, exchanges: Sequence[Exchange], note: str,
-                predicted: int, hold: bool = False, notices: tuple[str, ...] = ()) -> None:
+                predicted: int, hold: bool = False, notices: tuple[Notice, ...] = ()) -> None:
         new_obs = self.embodiment.observe(render=True)
         self.interactions.append(
             Interaction(

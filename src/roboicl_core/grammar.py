@@ -27,6 +27,7 @@ from .types import (
     Exchange,
     FloatArray,
     Interaction,
+    Notice,
     RobotState,
     TaskSpec,
     TrajectoryGap,
@@ -307,8 +308,13 @@ def exchange_messages(exchange: Exchange) -> tuple[ToolCall, ToolResult]:
     )
 
 
-def notice_message(text: str) -> UserMessage:
-    return UserMessage((TextPart(text),))
+def notice_text(notice: Notice | str) -> str:
+    """A notice as the user text the model reads: a receipt's JSON (default separators, non-ASCII escaped), a text as it is."""
+    return notice if isinstance(notice, str) else json.dumps(notice.to_json())
+
+
+def notice_message(notice: Notice | str) -> UserMessage:
+    return UserMessage((TextPart(notice_text(notice)),))
 
 
 def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> dict[str, list[float]]:
@@ -375,6 +381,7 @@ __all__ = [
     "live_gap",
     "live_observation_message",
     "notice_message",
+    "notice_text",
     "observation_end",
     "observation_parts",
     "observation_state_text",

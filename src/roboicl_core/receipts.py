@@ -1,17 +1,18 @@
 """What the episode loop tells the model about a call it did not simply execute.
 
 The executor writes the receipt of an executed chunk (``ExecutionReceipt``) and validation the
-receipt of a refused one (``InvalidActionReceipt``). This module writes the rest, each a JSON text
-the model reads in its next request: a plan run in several gate-approved segments merged into one
-receipt, the notice for a reply without an act call, the receipt of a local safety hold, a gate
-vote, and the excerpt an oversized invalid call is replayed as.
+receipt of a refused one (``InvalidActionReceipt``). This module writes the rest the model reads in
+its next request: a plan run in several gate-approved segments merged into one receipt, the receipt
+of a reply without an act call (``NoCallReceipt``) and of a local safety hold
+(``SafetyHoldReceipt``), both typed until a request shows them as user texts
+(``grammar.notice_message``), a gate vote, and the excerpt an oversized invalid call is replayed as.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from .execution import HOLD_ARM_TARGETS, HOLD_GRIPPER_TARGETS, ExecutionResult, refusal_summary
@@ -72,44 +73,49 @@ def merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequ
                            interrupted=last.interrupted, rejected=last.rejected, terminal=last.terminal)
 
 
-def no_call_notice(step: int, reason: str) -> str:
-    return json.dumps(
-        {
-            "executed": False,
-            "executed_steps": 0,
-            "observation_step": step,
-            "error": "no_valid_act_call",
-            "detail": reason[:500],
-            "recovery": NO_CALL_RECOVERY,
-        }
-    )
+@dataclass(frozen=True)
+class NoCallReceipt:
+    """Zero-step receipt for a reply without a usable ``act`` call (no tool call, arguments that are not text).
+
+    The model reads it as a user text after the exchanges of the same observation (``grammar.notice_message``)."""
+
+    observation_step: int
+    detail: str
+    """Why the reply held no call (the backend's reason); the first 500 characters are shown."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"executed": False, "executed_steps": 0, "observation_step": self.observation_step,
+                "error": "no_valid_act_call", "detail": self.detail[:500], "recovery": NO_CALL_RECOVERY}
 
 
-def notice_json(text: str) -> Mapping[str, Any]:
-    try:
-        doc = json.loads(text)
-    except ValueError:
-        return {"error": "notice", "detail": text}
-    return doc if isinstance(doc, dict) else {"error": "notice", "detail": text}
+@dataclass(frozen=True)
+class SafetyHoldReceipt:
+    """The receipt of a local safety hold: the arm holds still for one step, and why each refused proposal failed."""
 
+    start_step: int
+    reason: str
+    refusals: tuple[str, ...] = ()
+    """One phrase per refused proposal from ``start_step``, in order (``execution.refusal_summary``)."""
 
-def safety_hold_notice(start: int, reason: str, refused: Sequence[Mapping[str, Any]] = ()) -> str:
-    """The hold's receipt: the arm is holding, and in one line why each refused plan failed."""
-    why = "; ".join(f"call {i + 1}: {refusal_summary(r)}" for i, r in enumerate(refused))
-    return json.dumps(
-        {
+    @classmethod
+    def after(cls, start: int, reason: str, refused: Sequence[Mapping[str, Any]] = ()) -> SafetyHoldReceipt:
+        """The hold after the zero-step receipts ``refused`` (JSON objects, as the model read them)."""
+        return cls(start, reason, tuple(refusal_summary(r) for r in refused))
+
+    def to_json(self) -> dict[str, Any]:
+        start, why = self.start_step, "; ".join(f"call {i + 1}: {r}" for i, r in enumerate(self.refusals))
+        return {
             "type": "local_safety_hold_result",
             "executed": True,
             "executed_step_interval": [start, start + 1],
             "arm_targets": HOLD_ARM_TARGETS,
             "gripper_targets": HOLD_GRIPPER_TARGETS,
-            "reason": reason,
-            "summary": f"The arm is holding still for one step after {len(refused) or 'repeated'} refused "
+            "reason": self.reason,
+            "summary": f"The arm is holding still for one step after {len(self.refusals) or 'repeated'} refused "
             f"proposals from step {start}" + (f": {why}." if why else "."),
             "recovery": "The rejected proposals were not executed. Replan from the observation below "
             "with smaller increments, inside the stated bounds and workspace.",
         }
-    )
 
 
 def replayable(call: ActCall) -> ActCall:
@@ -130,10 +136,9 @@ def replayable(call: ActCall) -> ActCall:
 __all__ = [
     "MAX_REPLAYED_ARGUMENTS",
     "NO_CALL_RECOVERY",
+    "NoCallReceipt",
+    "SafetyHoldReceipt",
     "gate_vote",
     "merge_segments",
-    "no_call_notice",
-    "notice_json",
     "replayable",
-    "safety_hold_notice",
 ]

@@ -56,7 +56,7 @@ from .grammar import (
 from .images import ImageCache
 from .instructions import act_tool, instructions_text
 from .memory import check_committed, fit_to_images, live_image_bound
-from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Observation, TaskSpec
+from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Notice, Observation, TaskSpec
 
 
 class ImageBudgetError(ValueError):
@@ -531,7 +531,7 @@ class RequestBuilder:
         self,
         interactions: Sequence[Interaction],
         current: Observation,
-        tail: Sequence[Exchange | str] = (),
+        tail: Sequence[Exchange | Notice | str] = (),
     ) -> Request:
         """The request at ``current``: fixed prefix, LIVE memory, current observation, tail."""
         check_committed(interactions)
@@ -554,10 +554,10 @@ class RequestBuilder:
         for item in tail:
             if isinstance(item, Exchange):
                 live.extend(exchange_messages(item))
-            elif isinstance(item, str):
+            elif isinstance(item, str) or callable(getattr(item, "to_json", None)):
                 live.append(notice_message(item))
             else:
-                raise TypeError(f"request tail items are Exchange or str, got {type(item).__name__}")
+                raise TypeError(f"request tail items are Exchange, a notice (to_json) or str, got {type(item).__name__}")
 
         messages = (*self.prefix, *live)
         live_images = sum(1 for m in live if isinstance(m, UserMessage) for p in m.parts if isinstance(p, ImagePart))

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -423,6 +423,11 @@ class InvalidActionReceipt:
 # --------------------------------------------------------------------------------------------------
 
 
+class Notice(Protocol):
+    """A receipt the model reads as a user text, not a tool result (``receipts.NoCallReceipt``, ``SafetyHoldReceipt``)."""
+    def to_json(self) -> dict[str, Any]: ...
+
+
 @dataclass(frozen=True)
 class Exchange:
     """One model call and the receipt it produced (tool call + tool result)."""
@@ -450,16 +455,14 @@ class Interaction:
     executed_steps: int
     controller_interrupted: bool = False
     local_safety_hold: bool = False
-    notices: tuple[str, ...] = ()
-    """User-visible text notices produced with this interaction (e.g. a safety-hold notice)."""
+    notices: tuple[Notice | str, ...] = ()
+    """Receipts read as user texts with this interaction (no act call, safety hold), after its exchanges; a text as it is."""
 
     def summary(self) -> dict[str, Any]:
         """Execution metadata kept when the interaction is folded into a gap."""
-        out: dict[str, Any] = {
-            "executed_steps": self.executed_steps, "predicted_steps": self.predicted_steps,
-            "discarded_prediction_steps": self.predicted_steps - self.executed_steps,
-            "execution_note": self.execution_note, "controller_interrupted": self.controller_interrupted,
-        }
+        out: dict[str, Any] = {"executed_steps": self.executed_steps, "predicted_steps": self.predicted_steps,
+                               "discarded_prediction_steps": self.predicted_steps - self.executed_steps,
+                               "execution_note": self.execution_note, "controller_interrupted": self.controller_interrupted}
         if self.local_safety_hold:
             out["local_safety_hold"] = True
         return out
