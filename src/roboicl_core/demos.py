@@ -20,14 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .geometry import accumulate_pose, pose_delta
-from .grammar import act_arguments, command_json, ledger_sha256, tracking_json
+from .grammar import act_arguments, execution_receipt, tracking_json
 from .images import EncodedImage, ImageCache
 from .types import (
     WINDOW_METHODS,
     ArmCommand,
     CameraCalibration,
     EmbodimentSpec,
-    ExecutionReceipt,
     FloatArray,
     RobotState,
     TrajectoryGap,
@@ -234,7 +233,7 @@ def _synthetic_receipt(
     start: int, horizon: int,
 ) -> dict[str, Any]:
     poses = {arm.name: np.asarray(start_state.arms[arm.name].ee_pose, dtype=float) for arm in spec.arms}
-    ledger: list[dict[str, Any]] = []
+    executed: list[tuple[int, dict[str, ArmCommand]]] = []
     commands: dict[str, ArmCommand] = {}
     for i, row in enumerate(rows):
         commands = {}
@@ -242,21 +241,11 @@ def _synthetic_receipt(
             block = row[spec.arm_slice(a)]
             poses[arm.name] = accumulate_pose(poses[arm.name], block[:6])
             commands[arm.name] = ArmCommand(poses[arm.name], float(block[6]))
-        ledger.append({"step": start + i + 1, "command": command_json(spec, commands)})
-    receipt = ExecutionReceipt(
-        start_step=start,
-        end_step=start + horizon,
-        predicted_steps=horizon,
-        dispatched_steps=horizon,
-        executed_steps=horizon,
-        ledger_sha256=ledger_sha256(ledger),
-        last_submitted_command=ledger[-1]["command"],
-        latest_tracking=tracking_json(spec, commands, result_state),
-        controller_events=None,
-        sampled_steps=[start, start + horizon],
-        terminal=None,
-        source="TRAIN",
-        result_state=result_state.to_json(spec),
+        executed.append((start + i + 1, commands))
+    receipt = execution_receipt(
+        spec, start, executed, predicted_steps=horizon, dispatched_steps=horizon,
+        latest_tracking=tracking_json(spec, commands, result_state), controller_events=None,
+        sampled_steps=[start, start + horizon], terminal=None, source="TRAIN", result_state=result_state.to_json(spec),
     )
     return receipt.to_json()
 

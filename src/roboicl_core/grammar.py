@@ -23,8 +23,10 @@ from .images import EncodedImage
 from .types import (
     ArmCommand,
     CameraCalibration,
+    ControllerEvent,
     EmbodimentSpec,
     Exchange,
+    ExecutionReceipt,
     FloatArray,
     Interaction,
     Notice,
@@ -323,7 +325,7 @@ def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> di
 
     Keys are ``{prefix}ee_pose`` (7) and ``{prefix}ee_joint_state`` (1) per arm. LIVE receipts
     (execution) and synthetic TRAIN receipts (demos) must both build commands through this
-    function, or their ledger hashes are not comparable.
+    function (``execution_receipt`` does), or their ledger hashes are not comparable.
     """
     out: dict[str, list[float]] = {}
     for arm in spec.arms:
@@ -336,6 +338,27 @@ def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> di
 def ledger_sha256(entries: Sequence[Mapping[str, Any]]) -> str:
     """SHA-256 of ``json.dumps([{"step": k, "command": cmd}, ...], sort_keys=True)`` (the reference harness's ledger hash)."""
     return hashlib.sha256(json.dumps(list(entries), sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def execution_receipt(
+    spec: EmbodimentSpec, start: int, executed: Sequence[tuple[int, Mapping[str, ArmCommand]]], *, predicted_steps: int,
+    dispatched_steps: int, latest_tracking: dict[str, Any], controller_events: list[ControllerEvent] | None,
+    sampled_steps: list[int], **optional: Any,
+) -> ExecutionReceipt:
+    """The receipt of the commands ``executed`` from step ``start``, each ``(step reached, absolute commands)``.
+
+    The one place a receipt's command ledger is built: the executed interval and count, the ledger hash and the
+    last submitted command all come from ``executed``, so the executor's, the plan-reuse merge's and the synthetic
+    TRAIN receipts (demos) hash alike. ``optional``: the rest of ``ExecutionReceipt``'s fields (``terminal``, ``source``,
+    ``result_state``, ``reused_steps``, ``gate_votes``).
+    """
+    ledger: list[dict[str, Any]] = [{"step": step, "command": command_json(spec, commands)} for step, commands in executed]
+    return ExecutionReceipt(
+        start_step=start, end_step=start + len(ledger), predicted_steps=predicted_steps, dispatched_steps=dispatched_steps,
+        executed_steps=len(ledger), ledger_sha256=ledger_sha256(ledger),
+        last_submitted_command=ledger[-1]["command"] if ledger else {}, latest_tracking=latest_tracking,
+        controller_events=controller_events, sampled_steps=sampled_steps, **optional,
+    )
 
 
 def tracking_json(
@@ -375,6 +398,7 @@ __all__ = [
     "calibration_text",
     "command_json",
     "exchange_messages",
+    "execution_receipt",
     "gap_message",
     "gap_text",
     "ledger_sha256",

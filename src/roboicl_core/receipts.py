@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from .execution import HOLD_ARM_TARGETS, HOLD_GRIPPER_TARGETS, ExecutionResult, refusal_summary
-from .grammar import command_json, ledger_sha256
-from .types import ActCall, ExecutionReceipt, GateJudgment
+from .grammar import execution_receipt
+from .types import ActCall, GateJudgment
 
 #: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).
 VOTE_REASON_CHARS = 200
@@ -52,22 +52,12 @@ def merge_segments(spec: Any, segments: Sequence[ExecutionResult], offsets: Sequ
     steps = [s for seg in segments for s in seg.steps]
     events = [replace(e, action_index=e.action_index + offset) if offset and e.action_index is not None else e
               for seg, offset in zip(segments, offsets) for e in seg.receipt.controller_events or []]
-    ledger: list[dict[str, Any]] = [{"step": s.step, "command": command_json(spec, s.commands)} for s in steps]
     start = first.receipt.start_step
-    receipt = ExecutionReceipt(
-        start_step=start,
-        end_step=start + len(steps),
-        predicted_steps=predicted,
+    receipt = execution_receipt(
+        spec, start, [(s.step, s.commands) for s in steps], predicted_steps=predicted,
         dispatched_steps=sum(seg.receipt.dispatched_steps for seg in segments),
-        executed_steps=len(steps),
-        ledger_sha256=ledger_sha256(ledger),
-        last_submitted_command=ledger[-1]["command"] if ledger else {},
-        latest_tracking=steps[-1].tracking if steps else {},
-        controller_events=events,
-        sampled_steps=[start + len(steps)],
-        terminal=False,
-        reused_steps=reused,
-        gate_votes=votes,
+        latest_tracking=steps[-1].tracking if steps else {}, controller_events=events,
+        sampled_steps=[start + len(steps)], reused_steps=reused, gate_votes=votes,
     )
     return ExecutionResult(receipt=receipt, observation=last.observation, steps=steps,
                            interrupted=last.interrupted, rejected=last.rejected, terminal=last.terminal)
