@@ -29,6 +29,7 @@ from .geometry import accumulate_pose, wrap_angle
 from .grammar import (  # one implementation for TRAIN and LIVE
     MAX_NOTE_CHARS,
     command_json,
+    execution_receipt,
     ledger_sha256,
     row_layout,
     tracking_json,
@@ -503,20 +504,10 @@ class Executor:
         interrupted: bool = False,
         terminal: bool = False,
     ) -> ExecutionResult:
-        ledger: list[dict[str, Any]] = [{"step": s.step, "command": command_json(self.spec, s.commands)} for s in steps]
-        executed = len(steps)
-        receipt = ExecutionReceipt(
-            start_step=start,
-            end_step=start + executed,
-            predicted_steps=predicted,
-            dispatched_steps=dispatched,
-            executed_steps=executed,
-            ledger_sha256=ledger_sha256(ledger),
-            last_submitted_command=ledger[-1]["command"] if ledger else {},
-            latest_tracking=steps[-1].tracking if steps else {},
-            controller_events=events,
-            sampled_steps=[start + executed],
-            terminal=False,
+        receipt = execution_receipt(
+            self.spec, start, [(s.step, s.commands) for s in steps], predicted_steps=predicted,
+            dispatched_steps=dispatched, latest_tracking=steps[-1].tracking if steps else {},
+            controller_events=events, sampled_steps=[start + len(steps)],
         )
         return ExecutionResult(
             receipt=receipt,
