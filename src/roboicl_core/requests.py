@@ -554,7 +554,7 @@ class RequestBuilder:
         for item in tail:
             if isinstance(item, Exchange):
                 live.extend(exchange_messages(item))
-            elif isinstance(item, str) or callable(getattr(item, "to_json", None)):
+            elif isinstance(item, (str, Notice)):
                 live.append(notice_message(item))
             else:
                 raise TypeError(f"request tail items are Exchange, a notice (to_json) or str, got {type(item).__name__}")

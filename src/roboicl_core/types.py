@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -423,6 +423,7 @@ class InvalidActionReceipt:
 # --------------------------------------------------------------------------------------------------
 
 
+@runtime_checkable
 class Notice(Protocol):
     """A receipt the model reads as a user text, not a tool result (``receipts.NoCallReceipt``, ``SafetyHoldReceipt``)."""
     def to_json(self) -> dict[str, Any]: ...
