@@ -200,7 +200,9 @@ def _gap_item(text: str) -> Item:
     interval = body.get("omitted_action_interval")
     chunks = (body.get("summary") or {}).get("chunks") or []
     notes = [c.get("execution", {}).get("execution_note", "") for c in chunks if isinstance(c, dict)]
-    return Item("gap", interval=tuple(interval) if interval else None,
+    # An episode boundary omits no steps: its interval is [null, null], shown as none.
+    iv = interval if isinstance(interval, list) and len(interval) == 2 and None not in interval else None
+    return Item("gap", interval=(int(iv[0]), int(iv[1])) if iv else None,
                 label=f"{body.get('source', '')} {body.get('reason', '')}".strip(),
                 detail=f"{len(chunks)} chunk(s) omitted" + (f"; last note: {notes[-1]}" if notes else ""))
 
