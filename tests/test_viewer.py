@@ -181,6 +181,17 @@ def test_an_episode_still_running_is_listed_and_viewable(run_dir, tmp_path):
     assert page.count('<section class="call"') == 6
 
 
+def test_a_reply_error_with_a_lone_surrogate_does_not_stop_the_report(run_dir, tmp_path):
+    odd = tmp_path / "run"
+    shutil.copytree(run_dir, odd, ignore=shutil.ignore_patterns(viewer.PAGE))
+    reply = odd / "episodes" / KEY / "replies" / "0002.json"
+    data = json.loads(reply.read_text())
+    data["error"] = "provider said \ud800 and stopped"  # a lone surrogate, as json.loads gives it
+    reply.write_text(json.dumps(data))
+    viewer.write_report(odd)
+    assert "provider said ? and stopped" in (odd / "episodes" / KEY / viewer.PAGE).read_text()
+
+
 def test_cli_view_writes_the_report_and_refuses_a_non_run_dir(run_dir, tmp_path, capsys):
     from roboicl_core.__main__ import main
 

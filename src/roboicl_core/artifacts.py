@@ -47,14 +47,15 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = T
     """Write ``text`` so that readers see the old file or the new one, never a torn one.
 
     ``durable=False`` skips the fsync: for files a crash makes worthless anyway (an unfinished
-    episode's requests and replies are rewritten when the episode is run again).
+    episode's requests and replies are rewritten when the episode is run again). A character UTF-8
+    cannot hold (a lone surrogate from a provider's ``\\udXXX`` escape) is written as ``?``, not raised.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; artifacts follow the umask like any file
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        with os.fdopen(fd, "w", encoding="utf-8", errors="replace") as fh:
             fh.write(text)
             if durable:
                 fh.flush()
