@@ -181,6 +181,19 @@ def test_an_episode_still_running_is_listed_and_viewable(run_dir, tmp_path):
     assert page.count('<section class="call"') == 6
 
 
+def test_a_request_file_is_labelled_a_delta_only_when_it_is_one(run_dir, tmp_path):
+    mixed = tmp_path / "run"
+    shutil.copytree(run_dir, mixed, ignore=shutil.ignore_patterns(viewer.PAGE))
+    ep_dir = mixed / "episodes" / KEY
+    whole = read_request(ep_dir, 1)  # as a run from before delta files stored every request
+    (ep_dir / "requests" / "0001.json").write_text(json.dumps(whole))
+    viewer.write_report(mixed)
+    page = (ep_dir / viewer.PAGE).read_text()
+    assert '<a href="requests/0000.json">request</a>' in page and '<a href="requests/0001.json">request</a>' in page
+    assert '<a href="requests/0002.json">request (stored as a delta)</a>' in page
+    assert viewer.load_episode(mixed, KEY).calls[2].request.step == viewer.load_episode(run_dir, KEY).calls[2].request.step
+
+
 def test_a_reply_error_with_a_lone_surrogate_does_not_stop_the_report(run_dir, tmp_path):
     odd = tmp_path / "run"
     shutil.copytree(run_dir, odd, ignore=shutil.ignore_patterns(viewer.PAGE))

@@ -86,22 +86,38 @@ def request_indices(episode_dir: str | os.PathLike[str]) -> list[int]:
     return sorted(int(p.stem) for p in (Path(episode_dir) / "requests").glob("[0-9]*.json") if p.stem.isdigit())
 
 
+def read_stored(episode_dir: str | os.PathLike[str]) -> dict[int, dict[str, Any]]:
+    """Every readable request file of an episode as stored (whole or a delta), by call index."""
+    requests_dir = Path(episode_dir) / "requests"
+    out: dict[int, dict[str, Any]] = {}
+    for index in request_indices(episode_dir):
+        try:
+            out[index] = _load(requests_dir / f"{index:04d}.json")
+        except RequestFileError:
+            continue
+    return out
+
+
+def expand_all(stored: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """The requests as sent from an episode's stored files (``read_stored``); a delta whose base is
+    missing or unreadable is left out, and so is every delta that depends on it."""
+    out: dict[int, dict[str, Any]] = {}
+    for index in sorted(stored):
+        base_index = (stored[index].get("delta") or {}).get("base")
+        try:
+            out[index] = expand(out.get(base_index) if base_index is not None else None, stored[index])
+        except RequestFileError:
+            continue
+    return out
+
+
 def read_requests(episode_dir: str | os.PathLike[str]) -> dict[int, dict[str, Any]]:
     """Every request of an episode, as sent, by call index.
 
     A file that cannot be read (an interrupted write, a hand edit) is left out, and so is every delta
     that depends on it; the rest are returned.
     """
-    requests_dir = Path(episode_dir) / "requests"
-    out: dict[int, dict[str, Any]] = {}
-    for index in request_indices(episode_dir):
-        try:
-            stored = _load(requests_dir / f"{index:04d}.json")
-            base_index = (stored.get("delta") or {}).get("base")
-            out[index] = expand(out.get(base_index) if base_index is not None else None, stored)
-        except RequestFileError:
-            continue
-    return out
+    return expand_all(read_stored(episode_dir))
 
 
 def read_request(episode_dir: str | os.PathLike[str], index: int) -> dict[str, Any]:
@@ -123,5 +139,5 @@ def read_request(episode_dir: str | os.PathLike[str], index: int) -> dict[str, A
     return full
 
 
-__all__ = ["SHARED_FIELDS", "RequestFileError", "compact", "expand", "read_request", "read_requests",
-           "request_indices"]
+__all__ = ["SHARED_FIELDS", "RequestFileError", "compact", "expand", "expand_all", "read_request", "read_requests",
+           "read_stored", "request_indices"]

@@ -238,13 +238,6 @@ class _Card:
     """(href, name) of the request and reply files."""
 
 
-def _request_file_label(call: CallView, view: EpisodeView) -> str:
-    """The episode's first request file holds the request whole; each later one is a delta against
-    the one before it (``request_files``), which this page has already shown expanded."""
-    first = next((c.index for c in view.calls if c.request is not None), None)
-    return "request" if call.index == first else "request (stored as a delta)"
-
-
 def _card(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | None) -> _Card:
     req, reply = call.request, call.reply or {}
     usage = reply.get("usage") or {}
@@ -280,7 +273,7 @@ def _card(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | None) 
         reasoning=[str(x) for x in ((reply.get("call") or {}).get("reasoning")) or []],
         raw=json.dumps(raw, indent=1),
         files=[(f"{d}/{call.index:04d}.json", name)
-               for d, name, there in (("requests", _request_file_label(call, view), req),
+               for d, name, there in (("requests", "request (stored as a delta)" if call.request_is_delta else "request", req),
                                       ("replies", "reply", call.reply)) if there])
 
 

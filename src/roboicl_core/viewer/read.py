@@ -14,7 +14,7 @@ from typing import Any
 from .. import request_diff
 from ..artifacts import read_jsonl
 from ..grammar import END_OF_REFERENCE
-from ..request_files import read_requests
+from ..request_files import expand_all, read_stored
 
 PAGE = "viewer.html"
 ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
@@ -80,6 +80,8 @@ class CallView:
     score_after: dict[str, Any] | None = None
     changes: Any = None
     """``request_diff.RequestDiff`` against the previous call's request (``None`` for the first)."""
+    request_is_delta: bool = False
+    """The request file holds only what changed against an earlier request (``request_files``)."""
 
     @property
     def kind(self) -> str:
@@ -257,11 +259,13 @@ def load_episode(run_dir: str | os.PathLike[str], key: str, row: dict[str, Any] 
                       if p.stem.isdigit()} | {i for i in receipts if i >= 0})
     calls = []
     previous: dict[str, Any] | None = None
-    requests = read_requests(ep_dir)
+    stored = read_stored(ep_dir)
+    requests = expand_all(stored)
     for i in indices:
         req = requests.get(i)
         call = CallView(i, parse_request(req) if isinstance(req, dict) else None,
-                        _read_json(ep_dir / "replies" / f"{i:04d}.json"), receipts.get(i, []))
+                        _read_json(ep_dir / "replies" / f"{i:04d}.json"), receipts.get(i, []),
+                        request_is_delta="delta" in stored.get(i, {}))
         if isinstance(req, dict):
             call.changes = request_diff.diff(previous, req) if previous is not None else None
             previous = req
