@@ -21,7 +21,7 @@ def _write(tmp_path, requests):
     (tmp_path / "requests").mkdir(exist_ok=True)
     previous = None
     for index, request in requests:
-        stored = compact(previous[1] if previous else None, previous[0] if previous else None, request)
+        stored = compact(previous, request)
         (tmp_path / "requests" / f"{index:04d}.json").write_text(json.dumps(stored, separators=(",", ":")))
         previous = (index, request)
 
@@ -49,13 +49,13 @@ def test_a_later_request_stores_only_what_changed(tmp_path):
     shared = [{"role": "user", "text": "x" * 500} for _ in range(20)]
     first = _request(0, shared + [{"role": "user", "text": "now 0"}], instructions="i" * 5000)
     second = _request(10, shared + [{"role": "user", "text": "now 10"}], instructions="i" * 5000)
-    stored = compact(first, 0, second)
+    stored = compact((0, first), second)
     assert stored["delta"] == {"base": 0, "same": ["instructions", "tool"], "kept_messages": 20}
     assert stored["messages"] == [{"role": "user", "text": "now 10"}] and "instructions" not in stored
     assert stored["step"] == 10 and stored["stable_prefix_hash"] == "h21"  # scalars stay readable alone
     assert len(json.dumps(stored)) < len(json.dumps(second)) / 10
     assert expand(first, stored) == second
-    assert compact(None, None, first) is first  # the first request of an episode is stored whole
+    assert compact(None, first) is first  # the first request of an episode is stored whole
 
 
 def test_a_delta_without_its_base_is_a_clear_error(tmp_path):

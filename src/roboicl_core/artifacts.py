@@ -382,8 +382,7 @@ class EpisodeArtifacts:
     # request_files); request_files.read_requests gives them back as sent.
     def request(self, index: int, request: Any) -> None:
         data = request.to_json(blob_dir=self.blobs)
-        base = self._last_request
-        stored = compact(base[1] if base else None, base[0] if base else None, data)
+        stored = compact(self._last_request, data)
         atomic_write_json(self.dir / "requests" / f"{index:04d}.json", stored, durable=False, indent=None)
         self._last_request = (index, data)
 

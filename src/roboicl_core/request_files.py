@@ -32,10 +32,12 @@ class RequestFileError(ValueError):
     """A request file is missing, unreadable, or its delta does not fit its base."""
 
 
-def compact(previous: dict[str, Any] | None, base_index: int | None, request: dict[str, Any]) -> dict[str, Any]:
-    """``request`` as it is stored: whole without a previous request, else a delta against it."""
-    if previous is None or base_index is None:
+def compact(base: tuple[int, dict[str, Any]] | None, request: dict[str, Any]) -> dict[str, Any]:
+    """``request`` as it is stored: whole without a ``base`` (the episode's previous request and its
+    call index), else a delta against it."""
+    if base is None:
         return request
+    base_index, previous = base
     old, new = previous.get("messages") or [], request.get("messages") or []
     kept = 0
     for a, b in zip(old, new):
