@@ -391,7 +391,7 @@ class Executor:
         """One arm's IK result as ``(joint targets, None)``, or ``(None, the violation)``."""
         limit = float(self.spec.max_joint_step_rad)
         q = None if res is None else np.asarray(getattr(res, "q", None), dtype=float).reshape(-1)
-        if q is None or q.shape != (arm.dof,) or not np.all(np.isfinite(q)):
+        if q is None or q.shape != (arm.dof,) or not all(map(math.isfinite, q.tolist())):
             return None, {
                 "arm": arm.name,
                 "error": "invalid_candidate",
@@ -454,10 +454,12 @@ class Executor:
             return []
         lo_a, hi_a = box
         lo, hi = self.spec.workspace_low, self.spec.workspace_high
+        low, high = lo_a.tolist(), hi_a.tolist()
         out = []
         for name, cmd in commands.items():
             p = np.asarray(cmd.pose[:3], float)
-            if np.any(p < lo_a) or np.any(p > hi_a):
+            # Per step and arm: three Python comparisons cost a tenth of two numpy reductions.
+            if any(v < a or v > b for v, a, b in zip(p.tolist(), low, high)):
                 out.append(
                     {
                         "arm": name,
@@ -482,7 +484,7 @@ class Executor:
                 return True
             err = _joint_delta(joint_targets[arm.name], obs.state.arms[arm.name].joints,
                                self._periodic.get(arm.name))
-            if err.size and float(np.max(np.abs(err))) > self.tracking_joint_rad:
+            if err.size and max(map(abs, err.tolist())) > self.tracking_joint_rad:
                 return True
         return False
 

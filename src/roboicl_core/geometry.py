@@ -24,7 +24,7 @@ SMALL_ANGLE_RAD = 1e-10
 QUAT_NORM_TOLERANCE = 0.05
 
 
-def _norm(v: FloatArray) -> float:
+def vector_norm(v: FloatArray) -> float:
     """Euclidean norm of a real vector: ``sqrt(v . v)``, what ``np.linalg.norm`` computes, without its dispatch."""
     return math.sqrt(float(v.dot(v)))
 
@@ -38,8 +38,8 @@ def _vec(values: ArrayLike, n: int, what: str) -> FloatArray:
 
 def quat_mul(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Hamilton product ``a ⊗ b`` (apply ``b`` first, then ``a``)."""
-    aw, ax, ay, az = _vec(a, 4, "quaternion")
-    bw, bx, by, bz = _vec(b, 4, "quaternion")
+    aw, ax, ay, az = _vec(a, 4, "quaternion").tolist()
+    bw, bx, by, bz = _vec(b, 4, "quaternion").tolist()
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -52,15 +52,15 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> FloatArray:
 
 def quat_conj(q: ArrayLike) -> FloatArray:
     """The conjugate (the inverse of a unit quaternion)."""
-    w, x, y, z = _vec(q, 4, "quaternion")
+    w, x, y, z = _vec(q, 4, "quaternion").tolist()
     return np.array([w, -x, -y, -z])
 
 
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """``q / |q|``; a zero or non-finite quaternion raises ``ValueError``."""
     q = _vec(q, 4, "quaternion")
-    n = _norm(q)
-    if not np.isfinite(n) or n < 1e-12:
+    n = vector_norm(q)
+    if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {q.tolist()}")
     return q / n
 
@@ -68,7 +68,7 @@ def quat_normalize(q: ArrayLike) -> FloatArray:
 def quat_from_rotvec(r: ArrayLike) -> FloatArray:
     """Unit quaternion of rotation vector ``r`` (axis * angle)."""
     r = _vec(r, 3, "rotation vector")
-    theta = _norm(r)
+    theta = vector_norm(r)
     if theta <= SMALL_ANGLE_RAD:
         return quat_normalize(np.concatenate(([1.0], 0.5 * r)))
     s = math.sin(0.5 * theta) / theta
@@ -81,7 +81,7 @@ def rotvec_from_quat(q: ArrayLike) -> FloatArray:
     if q[0] < 0.0:
         q = -q
     v = q[1:]
-    s = _norm(v)
+    s = vector_norm(v)
     if s < 1e-12:
         # sin(θ/2) ≈ θ/2, so r ≈ 2 v; exact to first order and avoids 0/0.
         return 2.0 * v
@@ -91,7 +91,7 @@ def rotvec_from_quat(q: ArrayLike) -> FloatArray:
 
 def quat_to_mat(q: ArrayLike) -> FloatArray:
     """3x3 rotation matrix of ``q`` (normalised first)."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = quat_normalize(q).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -103,23 +103,25 @@ def quat_to_mat(q: ArrayLike) -> FloatArray:
 
 def mat_to_quat(R: FloatArray) -> FloatArray:
     """Unit quaternion (``w >= 0``) of a 3x3 rotation matrix (Shepperd's method, stable near 180°)."""
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3):
-        raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    M = np.asarray(R, dtype=float)
+    if M.shape != (3, 3):
+        raise ValueError(f"rotation matrix must be 3x3, got shape {M.shape}")
+    # Python floats: the same IEEE arithmetic as numpy scalars, without their per-element cost.
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = M.tolist()
+    tr = r00 + r11 + r22
     q: ArrayLike
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
     else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
     q = quat_normalize(q)
     return -q if q[0] < 0.0 else q
 
@@ -133,7 +135,7 @@ def orientation_error(q1: ArrayLike, q2: ArrayLike) -> float:
     """Angle between two orientations: ``2 acos(min(1, |<q1,q2>| / (|q1||q2|)))`` (radians)."""
     a = _vec(q1, 4, "quaternion")
     b = _vec(q2, 4, "quaternion")
-    denom = _norm(a) * _norm(b)
+    denom = vector_norm(a) * vector_norm(b)
     if denom <= 0.0:
         raise ValueError("orientation_error needs non-zero quaternions")
     return 2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))) / denom))
@@ -149,8 +151,8 @@ def accumulate_pose(pose7: ArrayLike, delta6: ArrayLike) -> FloatArray:
     pose = _vec(pose7, 7, "pose")
     delta = _vec(delta6, 6, "pose increment")
     q = quat_mul(quat_from_rotvec(delta[3:]), pose[3:])
-    n = _norm(q)
-    if not np.isfinite(n) or abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+    n = vector_norm(q)
+    if not math.isfinite(n) or abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         raise ValueError(
             f"accumulated quaternion norm {n:.6g} is more than {QUAT_NORM_TOLERANCE} from 1; "
             "the starting pose's quaternion is not a unit quaternion"
@@ -170,8 +172,8 @@ def bounded_delta(pose: ArrayLike, goal: ArrayLike, max_translation: float,
     """One step from ``pose`` towards ``goal``: the ``pose_delta``, its translation and rotation
     each scaled down to their bound, and whether this step arrives (both parts within bound)."""
     d = pose_delta(pose, goal)
-    dist = _norm(d[:3])
-    angle = _norm(d[3:])
+    dist = vector_norm(d[:3])
+    angle = vector_norm(d[3:])
     if dist > max_translation:
         d[:3] *= max_translation / dist
     if angle > max_rotation:
@@ -197,6 +199,7 @@ __all__ = [
     "quat_mul",
     "quat_normalize",
     "quat_to_mat",
+    "vector_norm",
     "rotvec_between",
     "rotvec_from_quat",
     "wrap_angle",

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import orientation_error
+from .geometry import orientation_error, vector_norm
 from .images import EncodedImage
 from .types import (
     ArmCommand,
@@ -375,7 +375,7 @@ def tracking_json(
         obs = np.asarray(state.arms[arm.name].ee_pose, dtype=float)
         pose = np.asarray(cmd.pose, dtype=float)
         out[arm.name] = {
-            "position_error_m": round(float(np.linalg.norm(pose[:3] - obs[:3])), NDIGITS),
+            "position_error_m": round(vector_norm(pose[:3] - obs[:3]), NDIGITS),
             "orientation_error_rad": round(orientation_error(pose[3:], obs[3:]), NDIGITS),
         }
     return out

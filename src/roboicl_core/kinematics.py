@@ -99,6 +99,11 @@ class KinematicChain:
         self.success_position_m = float(success_position_m)
         self.success_rotation_rad = float(success_rotation_rad)
         self._eye6 = np.eye(6)
+        # The limits in pinocchio's coordinate order, for the solver; the limits are fixed once built.
+        self.lower.setflags(write=False)
+        self.upper.setflags(write=False)
+        self._pin_lower = (self.lower - self._q_offset)[self._order]
+        self._pin_upper = (self.upper - self._q_offset)[self._order]
         limit_blas_threads()
 
     # ---------------------------------------------------------------------------------------------
@@ -250,7 +255,8 @@ class KinematicChain:
 
     def clip(self, q: ArrayLike) -> FloatArray:
         """``q`` clipped to the joint limits."""
-        return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+        # np.clip's definition, without its dispatch (a third of a solve's clipping cost).
+        return np.minimum(np.maximum(np.asarray(q, dtype=float), self.lower), self.upper)
 
     def _look(self, qp: FloatArray, p_t: FloatArray, R_t: FloatArray) -> tuple[FloatArray, float, float, float, pin.SE3]:
         """The pose error at ``qp`` (leaving the Jacobians computed): e, weighted, position, rotation, pose."""
@@ -291,18 +297,18 @@ class KinematicChain:
             raise ValueError(f"q_seed needs {self.nq} numbers {self.joint_names}, got {seed.size}")
         seed = self.clip(seed)
         target = np.asarray(target_pose7, dtype=float).reshape(-1)
+        numbers = target.tolist()
         if (
             target.shape != (7,)
-            or not np.all(np.isfinite(target))
-            or not np.any(target[3:])
-            or not np.all(np.isfinite(seed))
+            or not all(map(math.isfinite, numbers))
+            or not any(numbers[3:])
+            or not all(map(math.isfinite, seed.tolist()))
         ):
             return IKResult(q=seed, success=False, position_error_m=float("inf"),
                             rotation_error_rad=float("inf"), iterations=0)
         p_t = target[:3]
         R_t = quat_to_mat(target[3:])
-        lo = (self.lower - self._q_offset)[self._order]
-        hi = (self.upper - self._q_offset)[self._order]
+        lo, hi = self._pin_lower, self._pin_upper
         rest = None
         if posture is not None and self.nq > 6:
             rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
@@ -318,7 +324,7 @@ class KinematicChain:
             step = pinv @ e
             if rest is not None:
                 step = step + (np.eye(len(qp)) - pinv @ J) @ (posture_gain * (rest - qp))
-            candidate = np.clip(qp + step, lo, hi)
+            candidate = np.minimum(np.maximum(qp + step, lo), hi)
             e_c, err_c, pe_c, re_c, M_c = look(candidate)
             done += 1
             if err_c < err:
