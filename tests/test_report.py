@@ -90,11 +90,15 @@ def test_atomic_writes_follow_the_umask(tmp_path):
     import os
     import stat
 
-    from roboicl_core.artifacts import _UMASK, atomic_write_text
+    from roboicl_core.artifacts import atomic_write_text
 
-    atomic_write_text(tmp_path / "a.txt", "x")
+    umask = os.umask(0o027)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(umask)
     mode = stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode)
-    assert mode == 0o666 & ~_UMASK
+    assert mode == 0o640
 
 
 def test_report_uses_the_latest_settings_only(tmp_path):

@@ -143,3 +143,22 @@ def test_cli_multirun_leaves_no_key_in_any_file_or_console_line(tmp_path):
     assert (sweep / "multirun.yaml").exists() and len(list(sweep.glob("*/results.jsonl"))) == 2
     assert leaks(tmp_path, CLI_KEY) == []
     assert CLI_KEY not in out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("secret", ["sk-plain-FAKE-1234", 'sk-"quoted"\\slash-FAKE', "sk-ünïcode-FAKE\u2028x"])
+def test_scrubbed_json_is_the_structural_scrub_whatever_the_secret_holds(secret):
+    from roboicl_core.artifacts import scrubbed_json
+
+    records = [
+        {"raw": {"error": f"401: bad key {secret} (check it)"}, "n": [1.5, 2, None]},
+        {"nested": [{"Authorization": "Bearer x"}, {"X-Api-Key": ""}, {"API_KEY": None}]},
+        {"note": "nothing to hide", "rows": [[0.1] * 7] * 3},
+        {"headers": {"x-goog-api-key": secret}, "text": secret * 2},
+    ]
+    for record in records:
+        for indent in (None, 2):
+            expected = json.dumps(scrub(record, [secret]), indent=indent,
+                                  separators=None if indent else (",", ":"))
+            assert scrubbed_json(record, [secret], indent=indent) == expected
+            assert secret not in scrubbed_json(record, [secret], indent=indent)
+            assert json.dumps(secret)[1:-1] not in scrubbed_json(record, [secret], indent=indent)
