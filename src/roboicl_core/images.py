@@ -13,7 +13,6 @@ nothing.
 from __future__ import annotations
 
 import hashlib
-import weakref
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .memo import IdentityMemo
 from .types import EmbodimentSpec, ImageArray, Observation
 
 JPEG_QUALITY = 90
@@ -209,9 +209,8 @@ class ImageCache:
         self.quality = int(quality)
         self.max_entries = int(max_entries)
         self._by_content: OrderedDict[str, EncodedImage] = OrderedDict()
-        self._by_identity: dict[int, tuple[weakref.ref[Observation], str, EncodedImage]] = {}
-        self.hits = 0
-        self.misses = 0
+        self._by_identity: IdentityMemo[tuple[str, EncodedImage]] = IdentityMemo()
+        self._content_hits = self._content_misses = self._live_misses = 0
 
     def __len__(self) -> int:
         return len(self._by_content)
@@ -222,9 +221,9 @@ class ImageCache:
         found = self._by_content.get(key)
         if found is not None:
             self._by_content.move_to_end(key)
-            self.hits += 1
+            self._content_hits += 1
             return found
-        self.misses += 1
+        self._content_misses += 1
         encoded = self._encode(images, spec)
         self._by_content[key] = encoded
         while len(self._by_content) > self.max_entries:
@@ -238,11 +237,12 @@ class ImageCache:
 
     def encode_observation(self, observation: Observation, spec: EmbodimentSpec) -> EncodedImage:
         """The mosaic of ``observation.images`` as a JPEG, memoised on the observation object itself."""
-        oid = id(observation)
-        memo = self._by_identity.get(oid)
-        if memo is not None and memo[0]() is observation and memo[1] == spec.name:
-            self.hits += 1
-            return memo[2]
+        name, encoded = self._by_identity.get(observation, lambda: (spec.name, self._encode_live(observation, spec)))
+        if name != spec.name:  # the same observation under another embodiment's cameras: not memoised
+            return self._encode_live(observation, spec)
+        return encoded
+
+    def _encode_live(self, observation: Observation, spec: EmbodimentSpec) -> EncodedImage:
         if not observation.images:
             raise ImageShapeError(
                 f"observation at step {observation.step} was taken without rendering; decision "
@@ -250,16 +250,18 @@ class ImageCache:
             )
         # A LIVE frame is encoded without the content lookup: hashing its 2.7 MB of pixels cost as
         # much as half an encode, and no LIVE frame of a measured episode ever matched another's.
-        self.misses += 1
-        encoded = self._encode(observation.images, spec)
-        ref = weakref.ref(observation, lambda r: self._forget(oid, r))
-        self._by_identity[oid] = (ref, spec.name, encoded)
-        return encoded
+        self._live_misses += 1
+        return self._encode(observation.images, spec)
 
-    def _forget(self, oid: int, ref: weakref.ref[Observation]) -> None:
-        memo = self._by_identity.get(oid)
-        if memo is not None and memo[0] is ref:
-            del self._by_identity[oid]
+    @property
+    def hits(self) -> int:
+        """Encodes saved: by pixel content (TRAIN) or by observation identity (LIVE)."""
+        return self._content_hits + self._by_identity.hits
+
+    @property
+    def misses(self) -> int:
+        """Mosaics encoded."""
+        return self._content_misses + self._live_misses
 
     def encode_jpegs(self, frames: Mapping[str, bytes], spec: EmbodimentSpec) -> EncodedImage:
         """The TRAIN path: decode stored per-camera JPEGs, then mosaic and encode exactly like LIVE."""

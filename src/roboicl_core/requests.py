@@ -21,10 +21,10 @@ import hashlib
 import json
 import math
 import os
-import tempfile
-import weakref
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +55,7 @@ from .grammar import (
 )
 from .images import ImageCache
 from .instructions import act_tool, instructions_text
+from .memo import IdentityMemo
 from .memory import check_committed, fit_to_images, live_image_bound
 from .types import CameraCalibration, EmbodimentSpec, Exchange, Interaction, Notice, Observation, TaskSpec
 
@@ -190,10 +191,11 @@ class Request:
         cacheable, total = self.token_estimate()
         return cacheable / total if total else 0.0
 
-    def to_json(self, blob_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-        """The request as JSON with images as ``{"sha256", "bytes"}``; blobs written once to ``blob_dir``."""
+    def to_json(self, blob_dir: str | os.PathLike[str] | None = None, stored: set[str] | None = None) -> dict[str, Any]:
+        """The request as JSON with images as ``{"sha256", "bytes"}``; blobs written once to ``blob_dir``
+        (``stored``: the blobs a caller already knows are there, see ``write_blobs``)."""
         if blob_dir is not None:
-            write_blobs(self.images(), blob_dir)
+            write_blobs(self.images(), blob_dir, stored)
         return {
             "format": "roboicl.request.v1",
             "step": self.step,
@@ -209,28 +211,34 @@ class Request:
         }
 
 
-def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str]) -> int:
-    """Write each image as ``<sha256>.jpg`` unless present (atomic rename); returns files written."""
+def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str], stored: set[str] | None = None) -> int:
+    """Write each image as ``<sha256>.jpg`` unless present (atomic rename); returns files written.
+
+    ``stored`` (updated in place) names blobs known to be in ``blob_dir`` already, so a caller that
+    writes every request of an episode checks the disk once per image, not once per request.
+    """
     root = Path(blob_dir)
     root.mkdir(parents=True, exist_ok=True)
     written = 0
-    seen: set[str] = set()
+    seen: set[str] = set() if stored is None else stored
     for img in images:
         if img.sha256 in seen:
             continue
-        seen.add(img.sha256)
         path = root / f"{img.sha256}.jpg"
         if path.exists():
+            seen.add(img.sha256)
             continue
-        fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{img.sha256[:12]}.", suffix=".tmp")
+        # Content-addressed: writers of the same blob write the same bytes, so a per-process name will do.
+        tmp = root / f".{img.sha256[:12]}.{os.getpid()}.{threading.get_ident()}.tmp"
         try:
-            with os.fdopen(fd, "wb") as fh:
+            with open(tmp, "wb") as fh:
                 fh.write(img.jpeg)
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
                 os.unlink(tmp)
             raise
+        seen.add(img.sha256)
         written += 1
     return written
 
@@ -380,7 +388,11 @@ class RequestBuilder:
         self.stable_prefix_hash = hashlib.sha256(
             json.dumps(canonical, sort_keys=True, separators=(",", ":"), default=str).encode()
         ).hexdigest()
-        self._obs_memo: dict[int, tuple[weakref.ref[Observation], UserMessage]] = {}
+        # Each observation, exchange and marked message becomes its messages once: a later request
+        # holds the very objects of the earlier one, so prefix checks compare by identity.
+        self._observations: IdentityMemo[UserMessage] = IdentityMemo()
+        self._exchanges: IdentityMemo[tuple[ToolCall, ToolResult]] = IdentityMemo()
+        self._marked: IdentityMemo[UserMessage] = IdentityMemo()
 
     # ---- fixed prefix --------------------------------------------------------------------------
 
@@ -457,20 +469,8 @@ class RequestBuilder:
     # ---- per request ---------------------------------------------------------------------------
 
     def _observation_message(self, obs: Observation) -> UserMessage:
-        oid = id(obs)
-        memo = self._obs_memo.get(oid)
-        if memo is not None and memo[0]() is obs:
-            return memo[1]
-        image = self.image_cache.encode_observation(obs, self.spec)
-        msg = live_observation_message(obs.step, obs.state, self.spec, image)
-        ref = weakref.ref(obs, lambda r: self._forget(oid, r))
-        self._obs_memo[oid] = (ref, msg)
-        return msg
-
-    def _forget(self, oid: int, ref: weakref.ref[Observation]) -> None:
-        memo = self._obs_memo.get(oid)
-        if memo is not None and memo[0] is ref:
-            del self._obs_memo[oid]
+        return self._observations.get(obs, lambda: live_observation_message(
+            obs.step, obs.state, self.spec, self.image_cache.encode_observation(obs, self.spec)))
 
     def _live_messages(self, interactions: Sequence[Interaction], current: Observation, shown: set[int],
                        stable: set[int]) -> tuple[list[Message], int]:
@@ -506,7 +506,7 @@ class RequestBuilder:
                 flush()
                 show(it.start_observation)
                 for ex in it.exchanges:
-                    live.extend(exchange_messages(ex))
+                    live.extend(self._exchanges.get(ex, partial(exchange_messages, ex)))
                 # Interaction keeps exchanges and notices apart (no interleaving order), so notices
                 # (no-call, safety hold) follow the exchanges, just before the end observation.
                 for text in it.notices:
@@ -515,7 +515,7 @@ class RequestBuilder:
                 if j in stable and prefix_stable:
                     end = live[-1]
                     assert isinstance(end, UserMessage)
-                    live[-1] = end.with_mark()
+                    live[-1] = self._marked.get(end, end.with_mark)
                 else:
                     prefix_stable = False
             else:
@@ -553,7 +553,7 @@ class RequestBuilder:
         live, gaps = self._live_messages(interactions, current, shown, stable)
         for item in tail:
             if isinstance(item, Exchange):
-                live.extend(exchange_messages(item))
+                live.extend(self._exchanges.get(item, partial(exchange_messages, item)))
             elif isinstance(item, (str, Notice)):
                 live.append(notice_message(item))
             else:
