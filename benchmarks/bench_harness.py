@@ -2,10 +2,11 @@
 
 Runs a short bimanual suite in this process (``model=scripted``, latency 0, video off) with timers
 around the embodiment's ``apply`` (physics: the control step and its MuJoCo sub-steps), its
-``render`` (one camera), the model's ``propose`` (the scripted expert's planning) and, inside the
-harness, the IK, the JPEG encoding and the run-directory writes. The harness is everything else
-in the episode: validation, guards, receipts, memory selection, request building, accounting and
-files. Prints seconds per category, per call, and the harness as a share of physics + rendering
+``render`` (one camera), its ``reset`` (building the layout's scene and letting it settle: simulator
+work, counted neither as harness nor in physics + rendering), the model's ``start_episode`` and
+``propose`` (the scripted expert's planning) and, inside the harness, the IK, the JPEG encoding and
+the run-directory writes. The harness is everything else in the episode: validation, guards,
+receipts, memory selection, request building, accounting and files. Prints seconds per category, per call, and the harness as a share of physics + rendering
 (the issue's target is <= 25 %), and the run directory's size per call by kind.
 
     MUJOCO_GL=egl python benchmarks/bench_harness.py [--tasks pick_by_language,swap_blocks] [--layouts 2]
@@ -25,24 +26,25 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 SPENT: dict[str, float] = collections.defaultdict(float)
-_ACTIVE: list[str] = []
+_NESTED: list[float] = []  # per open timer: time spent in timers opened inside it
 
 
 def timed(owner: type | object, name: str, label: str) -> None:
-    """Wrap ``owner.name`` so its time counts as ``label`` (outermost label wins when nested)."""
+    """Wrap ``owner.name`` so its own time counts as ``label``; time in a timed call nested inside it
+    (the first frame a reset renders) counts as that call's label instead."""
     original = getattr(owner, name)
 
     @functools.wraps(original)
     def wrapper(*args, **kwargs):
-        if _ACTIVE:
-            return original(*args, **kwargs)
-        _ACTIVE.append(label)
+        _NESTED.append(0.0)
         t0 = time.perf_counter()
         try:
             return original(*args, **kwargs)
         finally:
-            SPENT[label] += time.perf_counter() - t0
-            _ACTIVE.pop()
+            elapsed = time.perf_counter() - t0
+            SPENT[label] += elapsed - _NESTED.pop()
+            if _NESTED:
+                _NESTED[-1] += elapsed
 
     setattr(owner, name, wrapper)
 
@@ -74,6 +76,8 @@ def main() -> None:
 
     timed(BimanualEmbodiment, "apply", "physics")
     timed(BimanualEmbodiment, "render", "rendering")
+    timed(BimanualEmbodiment, "reset", "scene reset")
+    timed(ScriptedModel, "start_episode", "model")
     timed(ScriptedModel, "propose", "model")
     timed(BimanualEmbodiment, "solve_ik", "harness: IK")
     timed(images, "encode_jpeg", "harness: JPEG encoding")
@@ -96,9 +100,9 @@ def main() -> None:
     measured = {k: v for k, v in SPENT.items()}
     inner = sum(v for k, v in measured.items() if k.startswith("harness: "))
     sim = measured.get("physics", 0.0) + measured.get("rendering", 0.0)
-    harness = walls - sim - measured.get("model", 0.0)
+    harness = walls - sim - measured.get("model", 0.0) - measured.get("scene reset", 0.0)
     print(f"{len(rows)} episodes, {calls} calls, episode walls {walls:.2f} s (suite {total:.2f} s with set-up)")
-    for label in ("physics", "rendering", "model", *sorted(k for k in measured if k.startswith("harness: "))):
+    for label in ("physics", "rendering", "scene reset", "model", *sorted(k for k in measured if k.startswith("harness: "))):
         v = measured.get(label, 0.0)
         print(f"  {label:<32} {v:7.2f} s  {1000 * v / max(calls, 1):7.1f} ms/call")
     print(f"  {'harness: the rest':<32} {harness - inner:7.2f} s  {1000 * (harness - inner) / max(calls, 1):7.1f} ms/call")
