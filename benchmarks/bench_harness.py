@@ -6,8 +6,9 @@ around the embodiment's ``apply`` (physics: the control step and its MuJoCo sub-
 work, counted neither as harness nor in physics + rendering), the model's ``start_episode`` and
 ``propose`` (the scripted expert's planning) and, inside the harness, the IK, the JPEG encoding and
 the run-directory writes. The harness is everything else in the episode: validation, guards,
-receipts, memory selection, request building, accounting and files. Prints seconds per category, per call, and the harness as a share of physics + rendering
-(the issue's target is <= 25 %), and the run directory's size per call by kind.
+receipts, memory selection, request building, accounting and files. Prints seconds per category,
+per call, and the harness as a share of physics + rendering (the issue's target is <= 25 %), and the
+run directory's size per call by kind. Each thread keeps its own timers.
 
     MUJOCO_GL=egl python benchmarks/bench_harness.py [--tasks pick_by_language,swap_blocks] [--layouts 2]
 """
@@ -19,6 +20,7 @@ import collections
 import functools
 import os
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -26,7 +28,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 SPENT: dict[str, float] = collections.defaultdict(float)
-_NESTED: list[float] = []  # per open timer: time spent in timers opened inside it
+_LOCAL = threading.local()  # per thread, per open timer: time spent in timers opened inside it
 
 
 def timed(owner: type | object, name: str, label: str) -> None:
@@ -36,6 +38,7 @@ def timed(owner: type | object, name: str, label: str) -> None:
 
     @functools.wraps(original)
     def wrapper(*args, **kwargs):
+        _NESTED = _LOCAL.__dict__.setdefault("open", [])
         _NESTED.append(0.0)
         t0 = time.perf_counter()
         try:
@@ -80,7 +83,7 @@ def main() -> None:
     timed(ScriptedModel, "start_episode", "model")
     timed(ScriptedModel, "propose", "model")
     timed(BimanualEmbodiment, "solve_ik", "harness: IK")
-    timed(images, "encode_jpeg", "harness: JPEG encoding")
+    timed(images, "encode_mosaic", "harness: JPEG encoding")
     for method in ("request", "reply", "describe", "receipt", "step", "decision_frame", "close"):
         if hasattr(artifacts.EpisodeArtifacts, method):
             timed(artifacts.EpisodeArtifacts, method, "harness: run-directory writes")

@@ -116,3 +116,18 @@ def test_cache_is_lru_bounded():
     for seed in range(4):
         cache.encode(h.images(spec, seed), spec)
     assert len(cache) == 2
+
+
+@pytest.mark.parametrize("widths", [(640, 640, 640), (640, 320), (200,)])
+def test_encode_mosaic_is_encode_jpeg_of_the_mosaic_byte_for_byte(widths):
+    from dataclasses import replace
+
+    from roboicl_core.images import encode_jpeg, encode_mosaic, mosaic
+    from roboicl_core.types import CameraSpec
+    from tests.support.toy_arm import TOY_ARM_SPEC
+
+    rng = np.random.default_rng(len(widths))
+    spec = replace(TOY_ARM_SPEC, cameras=tuple(CameraSpec(f"c{i}", w, 120) for i, w in enumerate(widths)))
+    images = {f"c{i}": rng.integers(0, 256, (120, w, 3), dtype=np.uint8) for i, w in enumerate(widths)}
+    images["c0"] = images["c0"][:, ::-1]  # a view, not a contiguous array
+    assert encode_mosaic(images, spec) == encode_jpeg(mosaic(images, spec))

@@ -70,7 +70,9 @@ def quat_from_rotvec(r: ArrayLike) -> FloatArray:
     r = _vec(r, 3, "rotation vector")
     theta = vector_norm(r)
     if theta <= SMALL_ANGLE_RAD:
-        return quat_normalize(np.concatenate(([1.0], 0.5 * r)))
+        q = np.empty(4)
+        q[0], q[1:] = 1.0, 0.5 * r
+        return quat_normalize(q)
     s = math.sin(0.5 * theta) / theta
     return np.concatenate(([math.cos(0.5 * theta)], s * r))
 

@@ -330,7 +330,7 @@ def command_json(spec: EmbodimentSpec, commands: Mapping[str, ArmCommand]) -> di
     out: dict[str, list[float]] = {}
     for arm in spec.arms:
         cmd = commands[arm.name]
-        out[f"{arm.state_prefix}ee_pose"] = [round(float(v), NDIGITS) for v in np.asarray(cmd.pose, np.float32)]
+        out[f"{arm.state_prefix}ee_pose"] = [round(v, NDIGITS) for v in np.asarray(cmd.pose, np.float32).tolist()]
         out[f"{arm.state_prefix}ee_joint_state"] = [round(float(np.float32(cmd.gripper)), NDIGITS)]
     return out
 
