@@ -5,6 +5,11 @@ Per task: environment build (first in the process includes importing robosuite),
 without rendering (``apply`` alone, and a full executor step: accumulate -> IK -> guards -> apply ->
 observe), and milliseconds per two-view render plus the 1280x480 mosaic JPEG at quality 90.
 
+The two views render in parallel (two GL contexts, llvmpipe's rasteriser threads shared), so the
+'2-view render' wall time needs both cores free: other processes on the machine show up in it
+directly. 'render CPU' is the process CPU time of the same renders, all threads together: the work
+itself, which neighbours change much less. Medians over ``--renders``.
+
     MUJOCO_GL=egl python benchmarks/bench_franka.py [--tasks lift,door] [--steps 200] [--renders 20]
 """
 
@@ -41,7 +46,7 @@ def main() -> None:
     emb = FrankaEmbodiment()
     print(f"import embodiment module: {ms(time.perf_counter() - t0)}")
     print(f"{'task':<20} {'build':>10} {'reset':>10} {'reset+2 renders':>16} {'apply/s':>9} "
-          f"{'exec step/s':>12} {'2-view render':>14} {'+JPEG q90':>10} {'JPEG KB':>8}")
+          f"{'exec step/s':>12} {'2-view render':>14} {'render CPU':>11} {'+JPEG q90':>10} {'JPEG KB':>8}")
     for name in args.tasks.split(","):
         task = TASKS[name].spec
         t = time.perf_counter()
@@ -77,11 +82,12 @@ def main() -> None:
             obs = emb.observe(render=False)
         exec_rate = done / (time.perf_counter() - t)
 
-        render, encode, size = [], [], []
+        render, cpu, encode, size = [], [], [], []
         for _ in range(args.renders):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             images = emb.observe(render=True).images
             t1 = time.perf_counter()
+            cpu.append(time.process_time() - c)
             data = encode_jpeg(mosaic(images, emb.spec), quality=90)
             t2 = time.perf_counter()
             render.append(t1 - t)
@@ -89,7 +95,8 @@ def main() -> None:
             size.append(len(data))
         print(f"{name:<20} {build:9.2f}s {ms(float(np.median(resets))):>10} {ms(reset_render):>16} "
               f"{apply_rate:9.0f} {exec_rate:12.0f} {ms(float(np.median(render))):>14} "
-              f"{ms(float(np.median(encode))):>10} {np.median(size) / 1024:8.0f}")
+              f"{ms(float(np.median(cpu))):>11} {ms(float(np.median(encode))):>10} "
+              f"{np.median(size) / 1024:8.0f}")
     emb.close()
 
 

@@ -233,7 +233,9 @@ class FrankaEmbodiment:
 
     def _render_all(self) -> dict[str, np.ndarray]:
         env = self._require_env()
-        return {c.name: sc.render(env, c.name, c.width, c.height) for c in self.spec.cameras}
+        cameras = self.spec.cameras
+        images = sc.render_views(env, [(c.name, c.width, c.height) for c in cameras])
+        return {c.name: img for c, img in zip(cameras, images)}
 
     def _observation(self, images: Mapping[str, np.ndarray]) -> Observation:
         arm = ArmState(joints=self.joint_state()[ARM], gripper=float(self._gripper_cmd),

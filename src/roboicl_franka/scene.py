@@ -1,14 +1,36 @@
 """Building robosuite 1.5.2 scenes for RoboICL: quiet import, fast renders, a placed camera, safe teardown.
 
-Facts this module is built around (measured on this stack: robosuite 1.5.2, mujoco 3.3.7):
+Facts this module is built around (measured on this stack: robosuite 1.5.2, mujoco 3.3.7, Mesa 22.3
+llvmpipe through EGL, 2 cores):
 
 * robosuite logs five warnings on import and more on every ``make``; they are routed to our debug log.
-* ``use_camera_obs=False`` + on-demand ``sim.render`` at decision points; MSAA off through the model
-  XML (``<quality offsamples="0"/>``), shadows and reflections off in the scene flags: ~25 ms a view.
+* ``use_camera_obs=False`` + on-demand renders at decision points; MSAA off through the model XML
+  (``<quality offsamples="0"/>``), shadows and reflections off in the scene flags.
+* A 640x480 view is ``mjr_render``'s draw submission on the calling thread (vertex work and binning,
+  whatever the resolution: 13 ms wrist, 18 ms third person with all 168k mesh faces) plus
+  rasterisation on llvmpipe's 2 worker threads (20-28 CPU-ms a view, mostly per pixel). One view
+  after the other, the two views took 53-66 ms (72-91 CPU-ms) in benchmarks/bench_franka.py.
+* Frustum culling is exact: a mesh whose bounding box (``geom_aabb`` at the geom's pose) lies wholly
+  outside a face of the camera's frustum adds no pixel. ``_Views._prepare`` blanks those geoms in
+  the ``mjvScene`` between ``mjv_updateScene`` and ``mjr_render`` (type ``mjGEOM_NONE``; every
+  other geom keeps its order, so depth ties and the transparent sort are untouched). At the home
+  pose the wrist view sheds 127k of the 168k faces (submission 13 -> 5 ms); the third-person view
+  sheds at most 5k.
+* The two views overlap best in two GL contexts, each on its own thread (mujoco releases the GIL in
+  ``mjr_render`` and ``mjr_readPixels``): the first view in robosuite's context on the calling
+  thread, the second in a worker's EGL context with its own ``MjrContext``. A worker context sharing
+  robosuite's display lists drew no faster (and not byte-identically); one context rendering the
+  two views into two framebuffers, flushing in between, got to 44-47 ms. With two contexts both
+  cores stay busy: 37-41 ms for the two views on a quiet machine, 44 at worst (61-76 CPU-ms). The
+  third-person view (18 ms of submission, then its rasterisation) is the critical path, so culling
+  the wrist view saves 7-8 CPU-ms but only about 1 ms of wall time.
+  The worker's ``MjrContext`` costs 0.5-0.7 s per build and about 250 MB of resident memory (a
+  second copy of the scene's textures and meshes); ``PARALLEL_VIEWS = False`` trades that back.
+  Frames are byte-identical to robosuite's own ``sim.render`` either way (tests/test_franka_render.py).
 * robosuite never makes its EGL context current before rendering, and a dropped render context frees
   its GL objects by id in *whatever context is current* when the garbage collector gets to it. Both
   produce stale or garbage frames once a process holds a second scene. So every render makes its own
-  context current, and ``release`` frees a context while it is current.
+  context current, and ``release`` frees each context while it is current (the worker's on the worker).
 """
 
 from __future__ import annotations
@@ -20,7 +42,8 @@ import os
 import sys
 import warnings
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -204,6 +227,7 @@ def build_env(scene: SceneConfig, *, kp: float, damping_ratio: float, control_hz
     # Size the offscreen buffer once, for both cameras (a later, larger request would rebuild it).
     ctx.update_offscreen_size(max(width, ctx.con.offWidth), max(height, ctx.con.offHeight))
     _fast_flags(ctx)
+    _views(env)  # the worker context now, sized like robosuite's
     return env
 
 
@@ -214,13 +238,201 @@ def _fast_flags(ctx: Any) -> None:
     ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
 
+PARALLEL_VIEWS = True
+"""Render the second camera on a worker thread in its own EGL context (see the module docstring for
+what that costs); ``False`` before a build renders the views one after the other, still culled."""
+
+_VIEWS_ATTR = "_roboicl_views"
+_CULL_MARGIN_M = 1e-3
+"""Slack on every bounding box (float32 geometry is off by micrometres at these distances)."""
+
+
+class _Canvas:
+    """One GL context with mujoco's render state for it: what one thread needs to draw a view."""
+
+    def __init__(self, gl: Any, con: Any, scn: Any, cam: Any) -> None:
+        self.gl, self.con, self.scn, self.cam = gl, con, scn, cam
+
+
+def _worker_canvas(ctx: Any) -> _Canvas:
+    """A second context like robosuite's ``ctx``; runs on the worker thread, where it stays current."""
+    import mujoco
+
+    model = ctx.model._model
+    gl = type(ctx.gl_ctx)(ctx.con.offWidth, ctx.con.offHeight)
+    try:
+        gl.make_current()
+        # Sized by model.vis.global_.offwidth/offheight, which robosuite set for its own context.
+        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+    except Exception:
+        gl.free()
+        raise
+    scn = mujoco.MjvScene(model, maxgeom=ctx.scn.maxgeom)
+    scn.flags[:] = ctx.scn.flags
+    return _Canvas(gl, con, scn, mujoco.MjvCamera())
+
+
+def _free_canvas(canvas: _Canvas) -> None:
+    canvas.gl.make_current()
+    canvas.con.free()
+    canvas.gl.free()
+
+
+def _draw(canvas: _Canvas, width: int, height: int) -> np.ndarray:
+    """Draw the prepared scene and read it back right way up (OpenGL's row 0 is the bottom)."""
+    import mujoco
+
+    viewport = mujoco.MjrRect(0, 0, width, height)
+    mujoco.mjr_render(viewport, canvas.scn, canvas.con)
+    img = np.empty((height, width, 3), dtype=np.uint8)
+    mujoco.mjr_readPixels(img, None, viewport, canvas.con)
+    return np.ascontiguousarray(img[::-1])
+
+
+class _Views:
+    """Renders an environment's cameras: culled scenes, the second view on a worker thread if EGL."""
+
+    def __init__(self, env: Any) -> None:
+        import mujoco
+
+        sim = env.sim
+        self.ctx = sim._render_context_offscreen
+        self.model, self.data = sim.model._model, sim.data._data
+        m = self.model
+        # Meshes are the geoms worth culling (a box or sphere is a few dozen triangles), and a mesh is
+        # never the one reflective geom that mjr_render draws first. geom_aabb bounds a mesh's
+        # vertices in its geom frame (centre, half sizes); tighter than geom_rbound's sphere.
+        self.cullable = m.geom_type == mujoco.mjtGeom.mjGEOM_MESH
+        self.box_centre, self.box_half = m.geom_aabb[:, :3], m.geom_aabb[:, 3:]
+        self.cameras: dict[str, int] = {}
+        self.worker: _Canvas | None = None
+        self.pool: ThreadPoolExecutor | None = None
+        if PARALLEL_VIEWS and type(self.ctx.gl_ctx).__module__.endswith("egl_context"):
+            pool = ThreadPoolExecutor(1, thread_name_prefix="roboicl-render")
+            try:
+                self.worker = pool.submit(_worker_canvas, self.ctx).result()
+                self.pool = pool
+            except Exception as exc:  # one context is enough to render, only slower
+                log.debug("no second render context (%s); rendering views one after the other", exc)
+                pool.shutdown()
+
+    def render(self, views: Sequence[tuple[str, int, int]]) -> list[np.ndarray]:
+        """A frame per ``(camera, width, height)``; the second draws on the worker meanwhile."""
+        ctx = self.ctx
+        ctx.gl_ctx.make_current()
+        width, height = max(v[1] for v in views), max(v[2] for v in views)
+        if width > ctx.con.offWidth or height > ctx.con.offHeight:  # as robosuite's render does
+            ctx.update_offscreen_size(max(width, ctx.con.offWidth), max(height, ctx.con.offHeight))
+        main = _Canvas(ctx.gl_ctx, ctx.con, ctx.scn, ctx.cam)
+        worker = self.worker
+        parallel = (worker is not None and self.pool is not None and len(views) > 1
+                    and views[1][1] <= worker.con.offWidth and views[1][2] <= worker.con.offHeight)
+        images: list[Any] = [None] * len(views)
+        future = None
+        if parallel:
+            worker.scn.flags[:] = ctx.scn.flags  # robosuite may toggle them (segmentation)
+            self._prepare(worker, *views[1])
+            future = self.pool.submit(_draw, worker, views[1][1], views[1][2])
+        try:
+            for i, (camera, w, h) in enumerate(views):
+                if not (parallel and i == 1):
+                    self._prepare(main, camera, w, h)
+                    images[i] = _draw(main, w, h)
+        finally:
+            if future is not None:  # never leave the worker drawing a scene we may touch next
+                images[1] = future.result()
+        return images
+
+    def _prepare(self, canvas: _Canvas, camera: str, width: int, height: int) -> None:
+        """Update ``canvas``'s scene for ``camera`` and blank the meshes outside its frustum.
+
+        Runs on the calling thread for every canvas: ``mjv_updateScene`` takes scratch space from
+        mjData's stack, so two of them must never run at once.
+        """
+        import mujoco
+
+        cid = self.cameras.get(camera)
+        if cid is None:
+            cid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            if cid < 0:
+                raise ValueError(f"the scene has no camera {camera!r}")
+            self.cameras[camera] = cid
+        canvas.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        canvas.cam.fixedcamid = cid
+        scn = canvas.scn
+        mujoco.mjv_updateScene(self.model, self.data, self.ctx.vopt, self.ctx.pert, canvas.cam,
+                               mujoco.mjtCatBit.mjCAT_ALL, scn)
+        culled = self._outside(scn, width / height)
+        if culled is None or not culled.any():
+            return
+        ids = set(np.flatnonzero(culled).tolist())
+        geom, none = mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtGeom.mjGEOM_NONE
+        for g in scn.geoms[:scn.ngeom]:
+            # mjr_render has no case for mjGEOM_NONE: it sets the geom's material (which the next
+            # geom overwrites) and draws nothing; every other geom keeps its place in the order.
+            if g.objid in ids and g.objtype == geom:
+                g.type = none
+
+    def _outside(self, scn: Any, aspect: float) -> np.ndarray | None:
+        """Per model geom: is its bounding box wholly outside the frustum ``mjr_render`` will use?"""
+        import mujoco
+
+        cam = mujoco.mjv_averageCamera(scn.camera[0], scn.camera[1])  # mono: what mjr_render uses
+        if cam.orthographic or scn.enabletransform:
+            return None
+        fx, fy, fz = (float(v) for v in cam.forward)
+        ux, uy, uz = (float(v) for v in cam.up)
+        # World -> eye coordinates (columns): x right = forward x up, y up, z depth along forward.
+        eye = np.array([[fy * uz - fz * uy, ux, fx], [fz * ux - fx * uz, uy, fy],
+                        [fx * uy - fy * ux, uz, fz]])
+        near, far = float(cam.frustum_near), float(cam.frustum_far)
+        # mjr_render's glFrustum: x/z in [left, right] and y/z in [bottom, top] (slopes at depth 1).
+        half = cam.frustum_width or 0.5 * aspect * (cam.frustum_top - cam.frustum_bottom)
+        left, right = (cam.frustum_center - half) / near, (cam.frustum_center + half) / near
+        bottom, top = cam.frustum_bottom / near, cam.frustum_top / near
+        # Outward unit normals of the six faces in eye coordinates (columns) and their offsets:
+        # near, far, right, left, top, bottom; the side faces pass through the eye.
+        normals = np.array([[0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
+                            [0.0, 0.0, 0.0, 0.0, 1.0, -1.0],
+                            [-1.0, 1.0, -right, left, -top, bottom]])
+        normals /= np.linalg.norm(normals, axis=0)
+        offsets = np.array([-near, far, 0.0, 0.0, 0.0, 0.0])
+        world = eye @ normals
+        # A box is outside a face when its centre lies beyond it by more than the box's extent
+        # along the face normal (the half sizes times |normal . box axis|).
+        rot = self.data.geom_xmat.reshape(-1, 3, 3)  # columns: the geom's axes in world
+        centre = self.data.geom_xpos + np.einsum("gij,gj->gi", rot, self.box_centre)
+        distance = centre @ world - (np.asarray(cam.pos, float) @ world + offsets)
+        extent = np.einsum("gi,gik->gk", self.box_half, np.abs(np.einsum("gji,jk->gik", rot, world)))
+        return ((distance - extent).max(axis=1) > _CULL_MARGIN_M) & self.cullable
+
+    def close(self) -> None:
+        if self.pool is not None:
+            try:
+                self.pool.submit(_free_canvas, self.worker).result()
+            except Exception as exc:  # teardown must not mask the caller's own error
+                log.debug("freeing the worker's render context failed: %s", exc)
+            self.pool.shutdown()
+        self.worker = self.pool = None
+
+
+def _views(env: Any) -> _Views:
+    views = getattr(env, _VIEWS_ATTR, None)
+    if views is None:
+        views = _Views(env)
+        setattr(env, _VIEWS_ATTR, views)
+    return views
+
+
+def render_views(env: Any, views: Sequence[tuple[str, int, int]]) -> list[np.ndarray]:
+    """RGB frames, right way up, one per ``(camera, width, height)``; byte-identical to ``sim.render``."""
+    return _views(env).render(views)
+
+
 def render(env: Any, camera: str, width: int, height: int) -> np.ndarray:
     """One RGB frame, right way up, from ``camera``."""
-    ctx = env.sim._render_context_offscreen
-    ctx.gl_ctx.make_current()
-    img = env.sim.render(width=width, height=height, camera_name=camera)
-    # robosuite's IMAGE_CONVENTION is "opengl": row 0 is the bottom of the image.
-    return np.ascontiguousarray(img[::-1])
+    return render_views(env, [(camera, width, height)])[0]
 
 
 def frame_problem(img: np.ndarray) -> str | None:
@@ -239,6 +451,9 @@ def frame_problem(img: np.ndarray) -> str | None:
 
 def release(env: Any) -> None:
     """Close ``env``, freeing its GL objects while its own context is current (see module docstring)."""
+    views = getattr(env, _VIEWS_ATTR, None)
+    if views is not None:
+        views.close()
     sim = getattr(env, "sim", None)
     ctx = getattr(sim, "_render_context_offscreen", None) if sim is not None else None
     if ctx is not None:
@@ -257,6 +472,7 @@ def release(env: Any) -> None:
 __all__ = [
     "CONTROLLED_BODY",
     "JOINT_NAMES",
+    "PARALLEL_VIEWS",
     "ROBOT_ROOT_BODY",
     "THIRD_PERSON_CAMERA",
     "WRIST_CAMERA",
@@ -267,4 +483,5 @@ __all__ = [
     "look_at_xyaxes",
     "release",
     "render",
+    "render_views",
 ]
