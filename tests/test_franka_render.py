@@ -66,7 +66,7 @@ def test_a_single_view_and_an_odd_size_match_too(franka):
 def test_views_one_after_the_other_match_too(monkeypatch):
     from roboicl_franka.embodiment import FrankaEmbodiment
 
-    monkeypatch.setattr(scene, "PARALLEL_VIEWS", False)
+    monkeypatch.setenv("ROBOICL_CPUS_PER_EPISODE", "1")  # two episodes on two cores: no second context
     emb = FrankaEmbodiment()
     try:
         emb.reset(TASKS["nut_assembly_square"].spec, 0, 0)

@@ -35,10 +35,26 @@ def print_plugins() -> int:
     return 0
 
 
+def _declare_launcher_share() -> None:
+    """A job of a joblib multirun shares the machine's cores with the launcher's other ``n_jobs`` (see cpus)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from .cpus import declare_share, machine_cpus
+
+    try:
+        n_jobs = HydraConfig.get().launcher.get("n_jobs")
+    except (ValueError, AttributeError):  # no Hydra job (a test calling run_command), or no such launcher key
+        return
+    if isinstance(n_jobs, int) and n_jobs != 1:
+        cpus = machine_cpus()
+        declare_share(cpus / (n_jobs if n_jobs > 0 else max(1, cpus + 1 + n_jobs)))  # joblib: -1 is every core
+
+
 @hydra.main(config_path="pkg://roboicl_conf", config_name="config", version_base="1.3")
 def hydra_entry(cfg: DictConfig) -> float | None:
     from .app import run_command
 
+    _declare_launcher_share()
     try:
         return run_command(cfg)
     except Exception:

@@ -29,10 +29,15 @@ from .types import TaskSpec
 _WORKER: dict[str, Any] = {}
 
 
-def _start_worker(settings: RunSettings, secrets: Sequence[str], make_runner: Callable[[RunSettings], Any]) -> None:
-    """Worker set-up: the driver's secrets are redacted here too; the runner is built lazily."""
+def _start_worker(settings: RunSettings, secrets: Sequence[str], make_runner: Callable[[RunSettings], Any],
+                  cpus: str = "") -> None:
+    """Worker set-up: the driver's secrets are redacted here too, the worker's share of the cores
+    is declared (``cpus``); the runner is built lazily."""
     from .artifacts import install_log_redaction, register_secrets
+    from .cpus import declare_share
 
+    if cpus:
+        declare_share(cpus)
     register_secrets(secrets)
     install_log_redaction()
     _WORKER.update(settings=settings, make_runner=make_runner, runner=None)
@@ -57,10 +62,11 @@ def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
     recorded, then the first error is raised.
     """
     from .artifacts import secret_values
+    from .cpus import share_among
 
     workers = min(settings.concurrency, len(todo))
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
-                               initargs=(settings, tuple(secret_values()), make_runner))
+                               initargs=(settings, tuple(secret_values()), make_runner, share_among(workers)))
     try:
         schedule(todo, workers, lambda task, layout: pool.submit(_run_one, task.name, layout), finished, bar=bar)
     finally:

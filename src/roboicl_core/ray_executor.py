@@ -78,7 +78,9 @@ class EpisodeActor:
     def __init__(self, settings: RunSettings, make_runner: Callable[[RunSettings], Any], trains: dict[str, Any],
                  secrets: Sequence[str], limit: Any = None) -> None:
         from .artifacts import install_log_redaction, register_secrets
+        from .cpus import declare_share
 
+        declare_share(settings.executor_options.get("num_cpus", 1))  # what Ray reserved for this actor
         register_secrets(secrets)
         install_log_redaction()
         self.root = Path(tempfile.mkdtemp(prefix="roboicl-ray-"))

@@ -101,13 +101,17 @@ class FrankaEmbodiment:
         damping_ratio: float = 1.0,
         ik_iterations: int = 20,
         settle_steps: int = SETTLE_STEPS,
+        parallel_views: bool | None = None,
         **unknown: Any,
     ) -> None:
         if unknown:
             raise ValueError(
                 f"unknown embodiment.franka option(s) {sorted(unknown)}; known options: width, height, "
-                "kp, damping_ratio, ik_iterations, settle_steps"
+                "kp, damping_ratio, ik_iterations, settle_steps, parallel_views"
             )
+        if parallel_views not in (None, True, False):
+            raise ValueError(f"embodiment.parallel_views={parallel_views!r} is not valid; use true, false or null "
+                             "(null: on when the episode has two cores to itself)")
         if width < 16 or height < 16:
             raise ValueError("embodiment.width and embodiment.height must be at least 16 pixels")
         if kp <= 0 or damping_ratio <= 0:
@@ -116,6 +120,9 @@ class FrankaEmbodiment:
         self.kp, self.damping_ratio = float(kp), float(damping_ratio)
         self.ik_iterations = int(ik_iterations)
         self.settle_steps = int(settle_steps)
+        self.parallel_views = parallel_views
+        """Render the second camera on a thread of its own (scene module docstring); ``None``: when
+        ``roboicl_core.cpus`` gives this episode at least two cores, so that it takes none from another."""
         self.spec = franka_spec(self.width, self.height)
         self.env: Any = None
         self.task: FrankaTask | None = None
@@ -136,9 +143,12 @@ class FrankaEmbodiment:
 
     def _build(self, task: FrankaTask) -> None:
         self._release()
+        from roboicl_core.cpus import cpus_per_episode
+
+        parallel = cpus_per_episode() >= 2 if self.parallel_views is None else self.parallel_views
         self.env = sc.build_env(
             task.scene, kp=self.kp, damping_ratio=self.damping_ratio, control_hz=CONTROL_HZ,
-            width=self.width, height=self.height,
+            width=self.width, height=self.height, parallel_views=parallel,
         )
         self.builds += 1
         self.task = task

@@ -25,7 +25,9 @@ llvmpipe through EGL, 2 cores):
   third-person view (18 ms of submission, then its rasterisation) is the critical path, so culling
   the wrist view saves 7-8 CPU-ms but only about 1 ms of wall time.
   The worker's ``MjrContext`` costs 0.5-0.7 s per build and about 250 MB of resident memory (a
-  second copy of the scene's textures and meshes); ``PARALLEL_VIEWS = False`` trades that back.
+  second copy of the scene's textures and meshes), and where two episodes share two cores it only
+  takes a core from the other (2 joblib jobs of 8 lift episodes: 18.7 s with it, 17.8 s without), so
+  ``build_env(parallel_views=...)`` chooses (the embodiment asks ``roboicl_core.cpus``).
   Frames are byte-identical to robosuite's own ``sim.render`` either way (tests/test_franka_render.py).
 * robosuite never makes its EGL context current before rendering, and a dropped render context frees
   its GL objects by id in *whatever context is current* when the garbage collector gets to it. Both
@@ -200,8 +202,9 @@ def controller_config(kp: float, damping_ratio: float) -> dict[str, Any]:
 
 
 def build_env(scene: SceneConfig, *, kp: float, damping_ratio: float, control_hz: float,
-              width: int, height: int) -> Any:
-    """A fresh robosuite environment for ``scene``: soft resets, on-demand rendering, fast settings."""
+              width: int, height: int, parallel_views: bool = True) -> Any:
+    """A fresh robosuite environment for ``scene``: soft resets, on-demand rendering, fast settings;
+    ``parallel_views`` renders a second camera on a worker thread in a context of its own."""
     cls = _scene_class(scene.env_name, scene.view)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -227,7 +230,7 @@ def build_env(scene: SceneConfig, *, kp: float, damping_ratio: float, control_hz
     # Size the offscreen buffer once, for both cameras (a later, larger request would rebuild it).
     ctx.update_offscreen_size(max(width, ctx.con.offWidth), max(height, ctx.con.offHeight))
     _fast_flags(ctx)
-    _views(env)  # the worker context now, sized like robosuite's
+    setattr(env, _VIEWS_ATTR, _Views(env, parallel_views))  # the worker context now, sized like robosuite's
     return env
 
 
@@ -237,10 +240,6 @@ def _fast_flags(ctx: Any) -> None:
     ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
     ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
-
-PARALLEL_VIEWS = True
-"""Render the second camera on a worker thread in its own EGL context (see the module docstring for
-what that costs); ``False`` before a build renders the views one after the other, still culled."""
 
 _VIEWS_ATTR = "_roboicl_views"
 _CULL_MARGIN_M = 1e-3
@@ -293,7 +292,7 @@ def _draw(canvas: _Canvas, width: int, height: int) -> np.ndarray:
 class _Views:
     """Renders an environment's cameras: culled scenes, the second view on a worker thread if EGL."""
 
-    def __init__(self, env: Any) -> None:
+    def __init__(self, env: Any, parallel: bool = True) -> None:
         import mujoco
 
         sim = env.sim
@@ -308,7 +307,7 @@ class _Views:
         self.cameras: dict[str, int] = {}
         self.worker: _Canvas | None = None
         self.pool: ThreadPoolExecutor | None = None
-        if PARALLEL_VIEWS and type(self.ctx.gl_ctx).__module__.endswith("egl_context"):
+        if parallel and type(self.ctx.gl_ctx).__module__.endswith("egl_context"):
             pool = ThreadPoolExecutor(1, thread_name_prefix="roboicl-render")
             try:
                 self.worker = pool.submit(_worker_canvas, self.ctx).result()
@@ -472,7 +471,6 @@ def release(env: Any) -> None:
 __all__ = [
     "CONTROLLED_BODY",
     "JOINT_NAMES",
-    "PARALLEL_VIEWS",
     "ROBOT_ROOT_BODY",
     "THIRD_PERSON_CAMERA",
     "WRIST_CAMERA",
