@@ -50,12 +50,11 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = T
     cannot hold (a lone surrogate from a provider's ``\\udXXX`` escape) is written as ``?``, not raised.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     # The temporary name is this process's and thread's own (one writer per run directory holds its
     # lock), so a plain open replaces mkstemp's random name and chmod: 105 -> 60 us a file.
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
-        with open(tmp, "w", encoding="utf-8", errors="replace") as fh:
+        with _open_making_parents(tmp, "w", encoding="utf-8", errors="replace") as fh:
             fh.write(text)
             if durable:
                 fh.flush()
@@ -64,6 +63,16 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = T
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _open_making_parents(path: Path, mode: str, **kwargs: Any) -> Any:
+    """``open``, creating the parent directories when they are missing (the rare case: most writes go
+    to an episode's directories, made when it starts, and a mkdir per write cost more than the write)."""
+    try:
+        return open(path, mode, **kwargs)
+    except FileNotFoundError:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return open(path, mode, **kwargs)
 
 
 def atomic_write_json(path: str | os.PathLike[str], data: Any, *, durable: bool = True, indent: int | None = 2,
@@ -75,9 +84,8 @@ def append_jsonl(path: str | os.PathLike[str], record: Any, durable: bool = True
                  secrets: Iterable[str] | None = None) -> None:
     """Append one JSON line and force it to disk (a crash leaves at most a torn last line)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     line = scrubbed_json(record, secrets) + "\n"
-    with open(path, "a+b") as fh:
+    with _open_making_parents(path, "a+b") as fh:
         _end_torn_line(fh)
         fh.write(line.encode("utf-8"))
         if durable:
