@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .geometry import vector_norm
 from .grammar import MAX_NOTE_CHARS, row_layout
 from .types import ARM_ACTION_WIDTH, ActionChunk, EmbodimentSpec, FloatArray, InvalidActionReceipt
 
@@ -178,19 +179,23 @@ def _rows(actions: Any, spec: EmbodimentSpec, horizon: int, shape: str) -> Float
                 f"({row_layout(spec)})"
             )
         for j, value in enumerate(row):
-            where = f"actions row {i} column {j} ({_column_name(spec, j)})"
+            # The place is named only when refusing: building it for every number cost a third of a parse.
             if isinstance(value, bool):
-                raise _Refused(f"{where} is a boolean; use a number")
+                raise _Refused(f"{_where(spec, i, j)} is a boolean; use a number")
             if not isinstance(value, (int, float)):
-                raise _Refused(f"{where} is a JSON {_json_type(value)}, not a number")
+                raise _Refused(f"{_where(spec, i, j)} is a JSON {_json_type(value)}, not a number")
             try:
                 number = float(value)
             except OverflowError:
-                raise _Refused(f"{where} is too large to be a number of metres or radians") from None
+                raise _Refused(f"{_where(spec, i, j)} is too large to be a number of metres or radians") from None
             if not math.isfinite(number):
-                raise _Refused(f"{where} is {number}; every number must be finite")
+                raise _Refused(f"{_where(spec, i, j)} is {number}; every number must be finite")
             rows[i, j] = number
     return rows
+
+
+def _where(spec: EmbodimentSpec, i: int, j: int) -> str:
+    return f"actions row {i} column {j} ({_column_name(spec, j)})"
 
 
 def _check_bounds(rows: FloatArray, spec: EmbodimentSpec) -> None:
@@ -203,13 +208,13 @@ def _check_bounds(rows: FloatArray, spec: EmbodimentSpec) -> None:
             gripper = block[6]
             if not 0.0 <= gripper <= 1.0:
                 problems.append(f"actions row {i}: {arm.name} gripper {gripper:g} is outside [0, 1]")
-            t = float(np.linalg.norm(block[:3]))
+            t = vector_norm(block[:3])
             if t > t_bound + BOUND_TOLERANCE:
                 problems.append(
                     f"actions row {i}: {arm.name} translation norm {t:.6g} m exceeds the "
                     f"per-step bound {t_bound:g} m"
                 )
-            r = float(np.linalg.norm(block[3:6]))
+            r = vector_norm(block[3:6])
             if r > r_bound + BOUND_TOLERANCE:
                 problems.append(
                     f"actions row {i}: {arm.name} rotation norm {r:.6g} rad exceeds the "
