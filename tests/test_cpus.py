@@ -26,6 +26,7 @@ def test_a_concurrency_worker_declares_the_share_the_driver_gave_it(monkeypatch)
     from roboicl_core import parallel
 
     monkeypatch.setenv(cpus.ENV, "2")
+    monkeypatch.setattr(parallel, "_WORKER", {})  # the worker state this process would keep
     parallel._start_worker(None, (), None, cpus.share_among(2))
     assert cpus.cpus_per_episode() == 1.0
 
