@@ -49,19 +49,29 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = T
     episode's requests and replies are rewritten when the episode is run again). A character UTF-8
     cannot hold (a lone surrogate from a provider's ``\\udXXX`` escape) is written as ``?``, not raised.
     """
-    path = Path(path)
+    _replace_with(Path(path), text, durable, "w", encoding="utf-8", errors="replace")
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
+    """``atomic_write_text`` for bytes (image blobs)."""
+    _replace_with(Path(path), data, durable, "wb")
+
+
+def _replace_with(path: Path, content: str | bytes, durable: bool, mode: str, **kwargs: Any) -> None:
+    """Write ``content`` to a temporary file beside ``path``, then rename it over ``path``."""
     # The temporary name is this process's and thread's own (one writer per run directory holds its
-    # lock), so a plain open replaces mkstemp's random name and chmod: 105 -> 60 us a file.
+    # lock; blobs are content-addressed, so two writers of one write the same bytes), so a plain
+    # open replaces mkstemp's random name and chmod: 105 -> 60 us a file.
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
-        with _open_making_parents(tmp, "w", encoding="utf-8", errors="replace") as fh:
-            fh.write(text)
+        with _open_making_parents(tmp, mode, **kwargs) as fh:
+            fh.write(content)
             if durable:
                 fh.flush()
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 

@@ -91,9 +91,9 @@ def encode_mosaic(images: Mapping[str, ImageArray], spec: EmbodimentSpec, qualit
     0.12 ms for a 1920x480 triptych, where joining the tiles and then converting the mosaic took
     1.6 ms (two fresh 2.7 MB arrays).
     """
-    tiles = _tiles(images, spec)
     if not _cv2_supports_444():
         return encode_jpeg(mosaic(images, spec), quality)
+    tiles = _tiles(images, spec)
     cv2 = _cv2()
     bgr = np.empty((tiles[0].shape[0], sum(t.shape[1] for t in tiles), 3), np.uint8)
     x = 0
@@ -151,7 +151,8 @@ def encode_jpeg(rgb: ImageArray, quality: int = JPEG_QUALITY) -> bytes:
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ImageShapeError(f"encode_jpeg needs an HxWx3 uint8 RGB array, got {rgb.dtype} {rgb.shape}")
     if _cv2_supports_444():
-        return _imencode(_cv2().cvtColor(rgb, _cv2().COLOR_RGB2BGR), quality)
+        cv2 = _cv2()
+        return _imencode(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), quality)
     # Fallback for OpenCV builds without the sampling flag: Pillow's subsampling=0 is 4:4:4.
     import io
 
@@ -270,7 +271,6 @@ class ImageCache:
         if name != spec.name:  # the same observation under another embodiment's cameras: not memoised
             return self._encode_live(observation, spec)
         return encoded
-
 
     def _encode_live(self, observation: Observation, spec: EmbodimentSpec) -> EncodedImage:
         if not observation.images:

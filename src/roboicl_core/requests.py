@@ -21,7 +21,6 @@ import hashlib
 import json
 import math
 import os
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -30,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .artifacts import atomic_write_bytes
 from .contracts import MemorySelector
 from .demos import TrainBlock, TrainBundle, TrainObservation
 from .grammar import (
@@ -228,16 +228,7 @@ def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str], s
         if path.exists():
             seen.add(img.sha256)
             continue
-        # Content-addressed: writers of the same blob write the same bytes, so a per-process name will do.
-        tmp = root / f".{img.sha256[:12]}.{os.getpid()}.{threading.get_ident()}.tmp"
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(img.jpeg)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_write_bytes(path, img.jpeg, durable=False)
         seen.add(img.sha256)
         written += 1
     return written
