@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from roboicl_core.cpus import machine_cpus
+
 SAME = ("score", "success", "model_calls", "steps", "tokens_in", "rejected_calls", "ended_by")
 
 
@@ -61,7 +63,7 @@ def main() -> None:
     changed = sorted(k for k in fa if fa[k] != fb.get(k))
     calls = sum(r["model_calls"] for r in a.values())
     print(f"bimanual {args.task}, {args.layouts} layouts, {calls} calls, model.latency_s={args.latency}, "
-          f"{os.cpu_count()} CPUs")
+          f"{machine_cpus()} CPUs")
     print(f"concurrency=1: {seq:.1f} s   concurrency={args.concurrency}: {par:.1f} s   "
           f"speed-up {seq / par:.2f}x")
     print(f"results rows that differ ({', '.join(SAME)}): {len(differing)} of {len(a)}"

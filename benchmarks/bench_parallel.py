@@ -22,6 +22,8 @@ import sys
 import tempfile
 import time
 
+from roboicl_core.cpus import machine_cpus
+
 
 def _children_cpu() -> float:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -53,8 +55,8 @@ def main() -> None:
     print(f"2 jobs of {args.layouts} episodes each")
     print(f"2 jobs sequential (basic launcher): {sequential:.1f} s, {seq_cpu / sequential:.2f} cores busy")
     print(f"2 jobs on 2 cores (joblib n_jobs=2): {parallel:.1f} s, {par_cpu / parallel:.2f} cores busy")
-    print(f"ceiling on {os.cpu_count()} cores: {min(2.0, (os.cpu_count() or 1) * sequential / seq_cpu):.2f}x")
-    print(f"speed-up sequential / parallel: {sequential / parallel:.2f}x (cores: {os.cpu_count()})")
+    print(f"ceiling on {machine_cpus()} cores: {min(2.0, machine_cpus() * sequential / seq_cpu):.2f}x")
+    print(f"speed-up sequential / parallel: {sequential / parallel:.2f}x (cores: {machine_cpus()})")
 
 
 if __name__ == "__main__":
