@@ -67,3 +67,54 @@ def test_one_opencv_distribution_owns_cv2():
     owners = sorted({d.metadata["Name"] for d in distributions()
                      if any(str(f).startswith("cv2/") for f in (d.files or ()))})
     assert owners == ["opencv-python"], owners
+
+
+# Run in the test venv with every module that only the extras bring made unimportable, as in the venv
+# `make run` builds (`pip install -e .`, no extras).
+_WITHOUT_EXTRAS = """
+import runpy, sys
+blocked = frozenset(sys.argv[1].split(","))
+class Refuse:  # a meta path finder ahead of the real ones
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in blocked:
+            raise ModuleNotFoundError(f"No module named {name!r} (not installed by make run)", name=name)
+sys.meta_path.insert(0, Refuse())
+sys.argv = ["roboicl", *sys.argv[2:]]
+runpy.run_module("roboicl_core", run_name="__main__")
+"""
+
+
+def _modules_only_the_extras_bring() -> set[str]:
+    """Top-level modules of the installed distributions that roboicl's own requirements do not pull in."""
+    from importlib.metadata import PackageNotFoundError, distribution, distributions, packages_distributions
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    needed, todo = set(), ["roboicl"]
+    while todo:
+        name = canonicalize_name(todo.pop())
+        if name in needed:
+            continue
+        needed.add(name)
+        try:
+            requires = distribution(name).requires or []
+        except PackageNotFoundError:  # an optional platform requirement
+            continue
+        todo += [r.name for r in map(Requirement, requires) if r.marker is None or r.marker.evaluate({"extra": ""})]
+    extras = {canonicalize_name(d.metadata["Name"]) for d in distributions()} - needed - {"pip"}
+    ours = {p.name for p in (REPO / "src").iterdir()}
+    return {module for module, dists in packages_distributions().items()
+            if module not in ours and all(canonicalize_name(d) in extras for d in dists)}
+
+
+@pytest.mark.slow
+def test_the_main_job_needs_no_package_that_only_an_extra_installs(tmp_path):
+    blocked = _modules_only_the_extras_bring()
+    assert {"mlflow", "wandb", "ray", "mypy", "hypothesis", "joblib"} <= blocked  # the test extra's, present here
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "LITELLM_LOCAL_MODEL_COST_MAP": "True"}
+    out = subprocess.run([sys.executable, "-c", _WITHOUT_EXTRAS, ",".join(sorted(blocked)), "embodiment=franka",
+                          "shots=1", "layouts=1", f"demo_store={tmp_path / 'demos'}", f"hydra.run.dir={tmp_path / 'run'}"],
+                         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "run" / "summary.md").is_file() and (tmp_path / "run" / "results.json").is_file()
