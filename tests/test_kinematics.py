@@ -6,9 +6,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
 import pytest  # noqa: E402
 
-from roboicl_core.geometry import accumulate_pose, quat_to_mat  # noqa: E402
+from roboicl_core.geometry import accumulate_pose, mat_to_quat, quat_to_mat  # noqa: E402
 from roboicl_core.kinematics import KinematicChain  # noqa: E402
 from roboicl_core.types import IKResult  # noqa: E402
 from tests.support.toy_arm import HOME_Q, JOINTS, TOY_ARM_XML  # noqa: E402
@@ -272,3 +273,156 @@ def test_building_a_chain_limits_blas_to_one_thread():
     chain.solve(chain.fk(HOME_Q), HOME_Q)
     blas = [lib for lib in threadpool_info() if lib["user_api"] == "blas"]
     assert blas and all(lib["num_threads"] == int(os.environ.get("ROBOICL_BLAS_THREADS", "1")) for lib in blas)
+
+
+# ---- tip offset, weighted and position-priority solves ----------------------------------------
+
+#: A 5-joint arm (waist, shoulder, elbow, wrist pitch, wrist roll): it reaches any position near
+#: it but not every orientation there. ``fingertip`` is a site, not a body: the controlled point.
+FIVE_JOINT_XML = """
+<mujoco><compiler angle="radian"/><worldbody>
+  <body name="base" pos="0 0 0.05">
+    <body name="l1" pos="0 0 0.1"><joint name="waist" axis="0 0 1" range="-3 3"/><geom size="0.03"/>
+      <body name="l2" pos="0 0 0.05"><joint name="shoulder" axis="0 1 0" range="-1.8 1.8"/><geom size="0.03"/>
+        <body name="l3" pos="0.3 0 0"><joint name="elbow" axis="0 1 0" range="-2.5 2.5"/><geom size="0.03"/>
+          <body name="l4" pos="0.25 0 0"><joint name="wrist_pitch" axis="0 1 0" range="-2 2"/><geom size="0.02"/>
+            <body name="l5" pos="0.05 0 0"><joint name="wrist_roll" axis="1 0 0" range="-3 3"/><geom size="0.02"/>
+              <site name="fingertip" pos="0.08 0.01 0" quat="0.9238795 0 0.3826834 0"/>
+            </body></body></body></body></body></body>
+</worldbody></mujoco>"""
+
+
+@pytest.fixture(scope="module")
+def five():
+    m = mujoco.MjModel.from_xml_string(FIVE_JOINT_XML)
+    site = m.site("fingertip").id
+    return m, mujoco.MjData(m), np.r_[m.site_pos[site], m.site_quat[site]]
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _rotation_error(pose, target):
+    return float(np.linalg.norm(pin.log3(quat_to_mat(target[3:]) @ quat_to_mat(pose[3:]).T)))
+
+
+def test_a_tip_offset_makes_a_site_that_is_no_body_the_controlled_point(five):
+    m, d, offset = five
+    chain = KinematicChain.from_mujoco(m, "base", "l5", tip_offset=offset)
+    bare = KinematicChain.from_mujoco(m, "base", "l5")
+    site = m.site("fingertip").id
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(chain.lower, chain.upper)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        pose, body = chain.fk(q), bare.fk(q)
+        np.testing.assert_allclose(pose[:3], d.site_xpos[site], atol=1e-12)
+        np.testing.assert_allclose(quat_to_mat(pose[3:]), d.site_xmat[site].reshape(3, 3), atol=1e-12)
+        # The offset is fixed in the tip body's frame.
+        np.testing.assert_allclose(pose[:3], body[:3] + quat_to_mat(body[3:]) @ offset[:3], atol=1e-12)
+    # A position-only offset keeps the body's orientation.
+    moved = KinematicChain.from_mujoco(m, "base", "l5", tip_offset=[0.0, 0.0, 0.1]).fk(q)
+    np.testing.assert_allclose(quat_to_mat(moved[3:]), quat_to_mat(body[3:]), atol=1e-12)
+    np.testing.assert_allclose(moved[:3], body[:3] + quat_to_mat(body[3:]) @ [0, 0, 0.1], atol=1e-12)
+    for bad in ([0, 0], [0, 0, 0, 0, 0, 0, 0], [np.nan, 0, 0]):
+        with pytest.raises(ValueError, match="tip_offset needs"):
+            KinematicChain.from_mujoco(m, "base", "l5", tip_offset=bad)
+
+
+def test_the_ik_moves_the_offset_point_onto_the_target(toy):
+    m, _, _ = toy
+    offset = [0.0, 0.0, 0.12]
+    tcp = KinematicChain.from_mujoco(m, "base", "link6", JOINTS, tip_offset=offset)
+    body = KinematicChain.from_mujoco(m, "base", "link6", JOINTS)
+    target = accumulate_pose(tcp.fk(HOME_Q), [0.02, -0.01, 0.01, 0.0, 0.0, 0.1])
+    res = tcp.solve(target, HOME_Q)
+    assert res.success and res.position_error_m < 1e-4
+    np.testing.assert_allclose(tcp.fk(res.q)[:3], target[:3], atol=1e-4)
+    # The body itself lands 12 cm behind the target, along its own z axis.
+    b = body.fk(res.q)
+    np.testing.assert_allclose(b[:3] + quat_to_mat(b[3:]) @ offset, target[:3], atol=1e-4)
+
+
+def test_a_urdf_tip_offset_is_a_pinocchio_frame_on_the_tip_frame():
+    urdf = str(_package_dir("robosuite") / PANDA_URDF)
+    full = pin.buildModelFromUrdf(urdf)
+    link7, hand = (full.frames[full.getFrameId(n)].placement for n in ("panda_link7", "panda_hand"))
+    rel = link7.inverse() * hand  # both frames hang on joint 7
+    offset = np.r_[rel.translation, mat_to_quat(rel.rotation)]
+    via_offset = KinematicChain.from_urdf(urdf, "panda_link7", tip_offset=offset)
+    via_frame = KinematicChain.from_urdf(urdf, "panda_hand")
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q = rng.uniform(via_frame.lower, via_frame.upper)
+        a, b = via_offset.fk(q), via_frame.fk(q)
+        np.testing.assert_allclose(a[:3], b[:3], atol=1e-12)
+        np.testing.assert_allclose(quat_to_mat(a[3:]), quat_to_mat(b[3:]), atol=1e-12)
+
+
+def _unreachable_targets(chain, count, seed):
+    """Poses whose position a 5-joint arm reaches but whose orientation is turned 0.3 rad off a
+    reachable one about a random axis, with a seed near a configuration that reaches the position."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        q = rng.uniform(0.6 * chain.lower, 0.6 * chain.upper)
+        pose = chain.fk(q)
+        R = quat_to_mat(pose[3:]) @ _rotation(rng.normal(size=3), 0.3)
+        yield np.r_[pose[:3], mat_to_quat(R)], q + rng.normal(scale=0.05, size=chain.nq)
+
+
+def test_position_priority_reaches_the_position_exactly_and_the_best_orientation_near_it(five):
+    m, _, offset = five
+    chain = KinematicChain.from_mujoco(m, "base", "l5", tip_offset=offset, position_priority=True)
+    plain = KinematicChain.from_mujoco(m, "base", "l5", tip_offset=offset)
+    positions_only = KinematicChain.from_mujoco(m, "base", "l5", tip_offset=offset,
+                                                axis_weights=[1, 1, 1, 0, 0, 0])
+    rng = np.random.default_rng(7)
+    worst_position, plain_misses = 0.0, 0
+    for target, seed in _unreachable_targets(chain, 8, seed=5):
+        res = chain.solve(target, seed)
+        reached = chain.fk(res.q)
+        assert res.success
+        assert np.linalg.norm(reached[:3] - target[:3]) == pytest.approx(res.position_error_m, abs=1e-12)
+        assert res.rotation_error_rad == pytest.approx(_rotation_error(reached, target), abs=1e-9)
+        worst_position = max(worst_position, res.position_error_m)
+        # Every configuration near it that reaches the same position turns the tip further off.
+        for _ in range(30):
+            other = positions_only.solve(target, res.q + rng.normal(scale=0.15, size=chain.nq))
+            if other.success and other.position_error_m < 1e-6:
+                assert _rotation_error(chain.fk(other.q), target) >= res.rotation_error_rad - 1e-4
+        # The plain solve trades position for orientation and misses the position.
+        plain_misses += not plain.solve(target, seed).success
+    assert worst_position < 1e-6
+    assert plain_misses >= 6
+
+
+def test_a_zero_weight_leaves_rotation_about_the_tool_axis_free(toy):
+    m, _, _ = toy
+    chain = KinematicChain.from_mujoco(m, "base", "link6", JOINTS, axis_weights=[1, 1, 1, 1, 1, 0],
+                                       weight_frame="tip")
+    pose = chain.fk(HOME_Q)
+    spun = np.r_[pose[:3], mat_to_quat(quat_to_mat(pose[3:]) @ _rotation([0, 0, 1], 0.4))]
+    res = chain.solve(spun, HOME_Q)
+    # Turning about the tool's own z axis is no error: the arm stays where it is.
+    assert res.success and res.iterations == 0 and res.rotation_error_rad < 1e-12
+    np.testing.assert_array_equal(res.q, HOME_Q)
+    tilted = np.r_[pose[:3], mat_to_quat(quat_to_mat(pose[3:]) @ _rotation([1, 0, 0], 0.1))]
+    res = chain.solve(tilted, HOME_Q)
+    assert res.success and res.rotation_error_rad < 1e-3  # the other two axes still count
+    with pytest.raises(ValueError, match="axis_weights needs 6"):
+        KinematicChain.from_mujoco(m, "base", "link6", JOINTS, axis_weights=[1, 1, 1])
+    with pytest.raises(ValueError, match="weight_frame"):
+        KinematicChain.from_mujoco(m, "base", "link6", JOINTS, weight_frame="tool")
+
+
+def test_unit_weights_solve_as_the_plain_chain_does(toy):
+    m, _, plain = toy
+    weighted = KinematicChain.from_mujoco(m, "base", "link6", JOINTS, axis_weights=[1] * 6)
+    target = accumulate_pose(plain.fk(HOME_Q), [0.02, -0.01, 0.01, 0.05, 0.0, 0.1])
+    a, b = plain.solve(target, HOME_Q), weighted.solve(target, HOME_Q)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-12)
+    assert a.iterations == b.iterations

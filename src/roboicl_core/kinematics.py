@@ -4,19 +4,26 @@ pinocchio 2.7.0 (the last release that resolves beside numpy<2) has no MJCF pars
 ``KinematicChain.from_mujoco`` rebuilds the chain from a loaded ``mujoco.MjModel``: every hinge (or
 slide) on the path root -> tip becomes a pinocchio joint placed where MuJoCo places it, and the
 bodies above the root are frozen at ``qpos0``. ``from_urdf`` reads a URDF and locks every joint that
-is not in the chain. Either way the chain answers in the WORLD frame.
+is not in the chain. Either way the chain answers in the WORLD frame. ``tip_offset`` moves the
+controlled point off the tip body (a fingertip or tool centre point that is no body): it becomes a
+pinocchio operational frame fixed in the tip body's frame, so FK, Jacobians and IK all act on it.
 
 The IK iterates damped least squares with adaptive damping from the previous target until the
 tolerance (a per-step increment converges in 2-4 iterations; at most ``MAX_ITERATIONS``); a solve
 that ends outside the success bounds is reported as ``IKResult(success=False)`` with the closest pose
 it reached, never raised, because the executor turns it into a receipt.
+
+An arm with fewer than six joints cannot meet every pose; ``axis_weights`` (per task axis, in world
+or tip axes) and ``position_priority`` (orientation solved in the null space of the position task)
+let it reach the position exactly and the orientation as well as it can. Without them the solve is
+the plain one, bit for bit.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -35,12 +42,28 @@ DEFAULT_SUCCESS_POSITION_M = 5e-3
 DEFAULT_SUCCESS_ROTATION_RAD = 0.05
 #: Most solver iterations per target; it stops as soon as the tolerance is met.
 MAX_ITERATIONS = 20
+#: Position-only steps that follow each step of a position-priority solve (see _position_corrected).
+POSITION_CORRECTIONS = 4
 
 _TIP_FRAME = "roboicl_tip"
+
+_Look = tuple[FloatArray, tuple[float, ...], float, float, pin.SE3]
+"""What the solver learns at one configuration: error, merit, position and rotation error, pose."""
 
 
 def _se3(quat_wxyz: ArrayLike, pos: ArrayLike) -> pin.SE3:
     return pin.SE3(quat_to_mat(quat_wxyz), np.asarray(pos, dtype=float))
+
+
+def _offset_se3(offset: ArrayLike) -> pin.SE3:
+    """A tip offset, ``[x, y, z]`` or ``[x, y, z, qw, qx, qy, qz]``, as a placement."""
+    v = np.asarray(offset, dtype=float).reshape(-1)
+    if v.shape not in ((3,), (7,)) or not np.all(np.isfinite(v)) or (v.size == 7 and not np.any(v[3:])):
+        raise ValueError(
+            f"tip_offset needs [x, y, z] or [x, y, z, qw, qx, qy, qz] (finite, a non-zero quaternion), "
+            f"got {np.asarray(offset).tolist()}"
+        )
+    return _se3(quat_normalize(v[3:]) if v.size == 7 else [1.0, 0.0, 0.0, 0.0], v[:3])
 
 
 class KinematicChain:
@@ -62,6 +85,9 @@ class KinematicChain:
         periodic: Sequence[bool] | None = None,
         success_position_m: float = DEFAULT_SUCCESS_POSITION_M,
         success_rotation_rad: float = DEFAULT_SUCCESS_ROTATION_RAD,
+        axis_weights: ArrayLike | None = None,
+        weight_frame: str = "world",
+        position_priority: bool = False,
     ) -> None:
         self.model = model
         self.data = model.createData()
@@ -104,7 +130,31 @@ class KinematicChain:
         self.upper.setflags(write=False)
         self._pin_lower = (self.lower - self._q_offset)[self._order]
         self._pin_upper = (self.upper - self._q_offset)[self._order]
+        self._set_task_weighting(axis_weights, weight_frame, position_priority)
         limit_blas_threads()
+
+    def _set_task_weighting(self, axis_weights: ArrayLike | None, weight_frame: str,
+                            position_priority: bool) -> None:
+        """Check and keep the weighted solve's settings; ``_weighted`` is False for the plain solve."""
+        if weight_frame not in ("world", "tip"):
+            raise ValueError(f"weight_frame={weight_frame!r} is not valid; use 'world' or 'tip'")
+        self.weight_frame = weight_frame
+        self.position_priority = bool(position_priority)
+        self.axis_weights: FloatArray | None = None
+        """Weights of the task axes ``[x, y, z, rx, ry, rz]`` (``weight_frame`` axes); None: all 1."""
+        if axis_weights is not None:
+            w = np.asarray(axis_weights, dtype=float).reshape(-1)
+            if w.shape != (6,) or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w[:3] > 0):
+                raise ValueError(
+                    f"axis_weights needs 6 finite numbers >= 0 [x, y, z, rx, ry, rz] with at least one "
+                    f"position weight above 0, got {np.asarray(axis_weights).tolist()}"
+                )
+            self.axis_weights = w
+            self.axis_weights.setflags(write=False)
+        self._weighted = self.axis_weights is not None or self.position_priority
+        w = np.ones(6) if self.axis_weights is None else self.axis_weights
+        self._sqrt_w: FloatArray = np.sqrt(w)
+        self._mask: FloatArray = (w > 0).astype(float)  # the axes whose error counts for success
 
     # ---------------------------------------------------------------------------------------------
     # Builders
@@ -117,12 +167,15 @@ class KinematicChain:
         root_body: str,
         tip_body: str,
         joint_names: Sequence[str] | None = None,
+        tip_offset: ArrayLike | None = None,
         **kwargs: Any,
     ) -> KinematicChain:
         """The chain ``root_body -> tip_body`` of a loaded ``mujoco.MjModel``; FK is in MuJoCo's world.
 
         ``joint_names`` selects (and orders) the chain joints the IK moves; by default every hinge
-        and slide on the path. Unselected joints on the path stay at ``qpos0``.
+        and slide on the path. Unselected joints on the path stay at ``qpos0``. ``tip_offset``
+        (``[x, y, z]`` or ``[x, y, z, qw, qx, qy, qz]`` in ``tip_body``'s frame, a site's
+        ``site_pos``/``site_quat`` for instance) makes that fixed pose the controlled point.
         """
         root_id = _mj_body_id(model, root_body)
         path = _mj_body_path(model, root_id, _mj_body_id(model, tip_body), root_body, tip_body)
@@ -153,6 +206,8 @@ class KinematicChain:
                 lo, hi = (float(v) for v in model.jnt_range[j]) if limited else (-np.inf, np.inf)
                 limits[name] = (lo, hi)
                 periodic[name] = (not limited) and jtype == _MJ_HINGE
+        if tip_offset is not None:
+            pending = pending * _offset_se3(tip_offset)
         pm.addFrame(pin.Frame(_TIP_FRAME, parent_joint, 0, pending, pin.FrameType.OP_FRAME))
         pin_order = [pm.names[j] for j in range(1, pm.njoints)]
         if sorted(pin_order) != sorted(joint_names):
@@ -180,12 +235,14 @@ class KinematicChain:
         tip_frame: str,
         base_pose: ArrayLike | None = None,
         joint_names: Sequence[str] | None = None,
+        tip_offset: ArrayLike | None = None,
         **kwargs: Any,
     ) -> KinematicChain:
         """The chain to ``tip_frame`` of a URDF; ``base_pose`` (pose7) places the URDF root in the world.
 
         Joints not in ``joint_names`` (by default: every joint not on the path to the tip, such as
-        gripper fingers) are locked at their neutral position.
+        gripper fingers) are locked at their neutral position. ``tip_offset`` (as for
+        ``from_mujoco``, in ``tip_frame``'s axes) makes a pose fixed to ``tip_frame`` the controlled point.
         """
         try:
             full = pin.buildModelFromUrdf(str(path))
@@ -227,7 +284,12 @@ class KinematicChain:
                     f"joint {model.names[j]!r} has {model.joints[j].nq} configuration numbers; "
                     "continuous (unbounded) URDF joints are not supported, give them limits"
                 )
-        return cls(model, model.getFrameId(tip_frame), joint_names, **kwargs)
+        fid = model.getFrameId(tip_frame)
+        if tip_offset is not None:
+            frame = model.frames[fid]
+            fid = model.addFrame(pin.Frame(_TIP_FRAME, int(getattr(frame, "parentJoint", None) or frame.parent),
+                                           fid, frame.placement * _offset_se3(tip_offset), pin.FrameType.OP_FRAME))
+        return cls(model, fid, joint_names, **kwargs)
 
     # ---------------------------------------------------------------------------------------------
     # Kinematics
@@ -258,15 +320,90 @@ class KinematicChain:
         # np.clip's definition, without its dispatch (a third of a solve's clipping cost).
         return np.minimum(np.maximum(np.asarray(q, dtype=float), self.lower), self.upper)
 
-    def _look(self, qp: FloatArray, p_t: FloatArray, R_t: FloatArray) -> tuple[FloatArray, float, float, float, pin.SE3]:
-        """The pose error at ``qp`` (leaving the Jacobians computed): e, weighted, position, rotation, pose."""
+    def _look(self, qp: FloatArray, p_t: FloatArray, R_t: FloatArray) -> _Look:
+        """The pose error at ``qp`` (leaving the Jacobians computed): e, merit, position, rotation, pose."""
         pin.computeJointJacobians(self.model, self.data, qp)
         M = pin.updateFramePlacement(self.model, self.data, self.frame_id)
         e = np.empty(6)
         e[:3] = p_t - M.translation
         e[3:] = pin.log3(R_t @ M.rotation.T)
         pe, re = math.sqrt(e[:3] @ e[:3]), math.sqrt(e[3:] @ e[3:])
-        return e, math.hypot(pe, _ROTATION_WEIGHT * re), pe, re, M
+        return e, (math.hypot(pe, _ROTATION_WEIGHT * re),), pe, re, M
+
+    def _task_axes(self, v: FloatArray, M: pin.SE3) -> FloatArray:
+        """A world-aligned error (6,) or Jacobian (6, n) in the weight frame's axes."""
+        if self.weight_frame == "world":
+            return v
+        Rt = M.rotation.T
+        return np.concatenate((Rt @ v[:3], Rt @ v[3:]))
+
+    def _look_weighted(self, qp: FloatArray, p_t: FloatArray, R_t: FloatArray, floor_m: float) -> _Look:
+        """``_look`` for the weighted solve: the errors count only axes of weight > 0.
+
+        Its merit is lexicographic under ``position_priority``: position first (any position below
+        ``floor_m`` ranks equal), then the weighted rotation error.
+        """
+        e, _, _, _, M = self._look(qp, p_t, R_t)
+        et = self._task_axes(e, M)
+        masked, weighted = et * self._mask, et * self._sqrt_w
+        pe, re = math.sqrt(masked[:3] @ masked[:3]), math.sqrt(masked[3:] @ masked[3:])
+        wpe, wre = math.sqrt(weighted[:3] @ weighted[:3]), math.sqrt(weighted[3:] @ weighted[3:])
+        merit = (max(wpe, floor_m), wre) if self.position_priority else (math.hypot(wpe, _ROTATION_WEIGHT * wre),)
+        return e, merit, pe, re, M
+
+    def _dls_step(self, J: FloatArray, e: FloatArray, M: pin.SE3, lam: float, qp: FloatArray,
+                  rest: FloatArray | None, posture_gain: float) -> FloatArray:
+        """The plain damped-least-squares step, with the posture term in the Jacobian's null space."""
+        pinv = J.T @ np.linalg.inv(J @ J.T + lam * lam * self._eye6)
+        step: FloatArray = pinv @ e
+        if rest is not None:
+            step = step + (np.eye(len(qp)) - pinv @ J) @ (posture_gain * (rest - qp))
+        return step
+
+    def _weighted_step(self, J: FloatArray, e: FloatArray, M: pin.SE3, lam: float, qp: FloatArray,
+                       rest: FloatArray | None, posture_gain: float) -> FloatArray:
+        """The weighted step; under ``position_priority`` the rotation task lives in the null space of
+        the position task (Siciliano and Slotine's task priority, both levels damped)."""
+        Jt = self._sqrt_w[:, None] * self._task_axes(J, M)
+        et = self._sqrt_w * self._task_axes(e, M)
+        n = len(qp)
+        if not self.position_priority:
+            pinv = Jt.T @ np.linalg.inv(Jt @ Jt.T + lam * lam * self._eye6)
+            step: FloatArray = pinv @ et
+            null = np.eye(n) - pinv @ Jt
+        else:
+            eye3 = self._eye6[:3, :3]
+            Jp, Jr = Jt[:3], Jt[3:]
+            Pp = Jp.T @ np.linalg.inv(Jp @ Jp.T + lam * lam * eye3)
+            primary = Pp @ et[:3]
+            N1 = np.eye(n) - Pp @ Jp
+            JrN = Jr @ N1
+            Pr = JrN.T @ np.linalg.inv(JrN @ JrN.T + lam * lam * eye3)
+            step = np.asarray(primary + N1 @ (Pr @ (et[3:] - Jr @ primary)), dtype=float)
+            null = N1 @ (np.eye(n) - Pr @ JrN)
+        if rest is not None:
+            step = step + null @ (posture_gain * (rest - qp))
+        return step
+
+    def _position_corrected(self, qp: FloatArray, looked: _Look, look: Callable[[FloatArray], _Look],
+                            lam: float, floor_m: float) -> tuple[FloatArray, _Look]:
+        """``qp`` after up to ``POSITION_CORRECTIONS`` position-only Gauss-Newton steps (damping ``lam``).
+
+        A rotation step in the position task's null space still moves the position to second
+        order; taking that back before the step is judged lets the rotation move in full steps
+        while the position stays put.
+        """
+        for _ in range(POSITION_CORRECTIONS):
+            e, _, pe, _, M = looked
+            if pe < floor_m:
+                break
+            J = pin.getFrameJacobian(self.model, self.data, self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            Jp = (self._sqrt_w[:, None] * self._task_axes(J, M))[:3]
+            ep = (self._sqrt_w * self._task_axes(e, M))[:3]
+            step = Jp.T @ np.linalg.solve(Jp @ Jp.T + lam * lam * self._eye6[:3, :3], ep)
+            qp = np.minimum(np.maximum(qp + step, self._pin_lower), self._pin_upper)
+            looked = look(qp)
+        return qp, looked
 
     def solve(
         self,
@@ -291,6 +428,15 @@ class KinematicChain:
         A target the arm cannot reach ends with ``success=False`` and ``reached_pose`` the closest
         pose the solve found. Building a chain limits BLAS to one thread
         (``limit_blas_threads``): OpenBLAS threads on 6x6 matrices cost more than the algebra.
+
+        With ``axis_weights`` the rows of ``J`` and ``e`` are scaled by the square roots of the
+        weights (in ``weight_frame`` axes), and an axis of weight 0 is left free: its error is not
+        reported and does not count for success. With ``position_priority`` the position is solved
+        first and the rotation in what freedom remains; a step is kept when it lowers the position
+        error, or keeps it below ``tol_pos / 100`` and lowers the rotation error; the solve stops
+        once the position is within ``tol_pos / 100`` and the rotation is within ``tol_rot`` or
+        gains less than ``tol_rot / 100`` a step, and success counts the position only (the
+        rotation error left is reported).
         """
         seed = np.asarray(q_seed, dtype=float).reshape(-1)
         if seed.shape != (self.nq,):
@@ -313,21 +459,35 @@ class KinematicChain:
         if posture is not None and self.nq > 6:
             rest = self._to_pin(self.clip(np.asarray(posture, dtype=float).reshape(-1)))
         model, data, fid = self.model, self.data, self.frame_id
-        look = partial(self._look, p_t=p_t, R_t=R_t)
+        priority, floor_m = self.position_priority, 0.01 * tol_pos
+        if self._weighted:
+            look = partial(self._look_weighted, p_t=p_t, R_t=R_t, floor_m=floor_m)
+            direction = partial(self._weighted_step, rest=rest, posture_gain=posture_gain)
+        else:
+            look = partial(self._look, p_t=p_t, R_t=R_t)
+            direction = partial(self._dls_step, rest=rest, posture_gain=posture_gain)
         qp = self._to_pin(seed)
         e, err, pos_err, rot_err, M = look(qp)
         J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         lam = max(damping, _MIN_DAMPING)
         done = 0
-        while done < iterations and not (pos_err < tol_pos and rot_err < tol_rot):
-            pinv = J.T @ np.linalg.inv(J @ J.T + lam * lam * self._eye6)
-            step = pinv @ e
-            if rest is not None:
-                step = step + (np.eye(len(qp)) - pinv @ J) @ (posture_gain * (rest - qp))
+        gain = math.inf  # the rotation error the last kept step removed (position priority)
+
+        def converged() -> bool:
+            if priority:
+                return pos_err < floor_m and (rot_err < tol_rot or gain < 0.01 * tol_rot)
+            return pos_err < tol_pos and rot_err < tol_rot
+
+        while done < iterations and not converged():
+            step = direction(J, e, M, lam, qp)
             candidate = np.minimum(np.maximum(qp + step, lo), hi)
             e_c, err_c, pe_c, re_c, M_c = look(candidate)
+            if priority:
+                candidate, (e_c, err_c, pe_c, re_c, M_c) = self._position_corrected(
+                    candidate, (e_c, err_c, pe_c, re_c, M_c), look, max(damping, _MIN_DAMPING), floor_m)
             done += 1
             if err_c < err:
+                gain = rot_err - re_c
                 qp, e, err, pos_err, rot_err, M = candidate, e_c, err_c, pe_c, re_c, M_c
                 J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
                 lam = max(lam * 0.5, _MIN_DAMPING)
@@ -336,7 +496,7 @@ class KinematicChain:
         ok = bool(
             np.isfinite(pos_err)
             and pos_err <= max(tol_pos, self.success_position_m)
-            and rot_err <= max(tol_rot, self.success_rotation_rad)
+            and (priority or rot_err <= max(tol_rot, self.success_rotation_rad))
         )
         return IKResult(q=self._from_pin(qp), success=ok, position_error_m=pos_err,
                         rotation_error_rad=rot_err, iterations=done,
