@@ -1,5 +1,7 @@
 # The two set-up commands of the README. Both create .venv on first use (upgrading pip first: the
-# venv's bundled pip cannot resolve this dependency set), install RoboICL, then run.
+# venv's bundled pip cannot resolve this dependency set), install RoboICL, then run. `make run`
+# installs the main job's dependencies only; `make setup` (and so `make test`) adds the test extra
+# on top: pytest, ruff, mypy and stubs, MLflow, W&B and the joblib and Ray launchers.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
@@ -7,15 +9,19 @@ export LITELLM_LOCAL_MODEL_COST_MAP := True
 
 .PHONY: setup run test test-fast lint typecheck clean
 
-setup: $(VENV)/.installed
+setup: $(VENV)/.installed-test
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed-run: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q -U pip
+	$(PY) -m pip install -q -e .
+	touch $@
+
+$(VENV)/.installed-test: $(VENV)/.installed-run
 	$(PY) -m pip install -q -e ".[test]"
 	touch $@
 
-run: setup
+run: $(VENV)/.installed-run
 	$(PY) -m roboicl_core embodiment=franka shots=3
 
 test: setup lint typecheck
