@@ -99,8 +99,8 @@ def main() -> None:
         for cond in conditions:
             run_dir = root / dirname(cond)
             settings = compose_settings([*common, *shlex.split(cond)], run_dir)
-            print(f"# {label(cond)}: gate={settings.gate} {settings.gate_options or ''} H={settings.horizon} "
-                  f"P={settings.plan_rows} max_reused_segments={settings.max_reused_segments} "
+            print(f"# {label(cond)}: gate={settings.gate} {settings.gate_options or ''} H={settings.episode.horizon} "
+                  f"P={settings.episode.plan_rows} max_reused_segments={settings.episode.max_reused_segments} "
                   f"model={settings.model_options} -> {run_dir}", file=sys.stderr)
             results[label(cond)] = run_suite(settings, progress=False)
         baseline = label(conditions[0])

@@ -153,12 +153,12 @@ LITELLM = ("model=litellm", "model.name=openai/gpt-4o", f"model.api_key={KEY}")
 
 
 def test_defaults_scripted_unlimited_litellm_finite_and_overridable(litellm):
-    scripted = resolve(composed(), plugins.registry()).budget
+    scripted = resolve(composed(), plugins.registry()).episode.budget
     assert scripted == Budget(max_consecutive_refusals=12)
-    paid = resolve(composed(*LITELLM), plugins.registry()).budget
+    paid = resolve(composed(*LITELLM), plugins.registry()).episode.budget
     assert paid == Budget(max_calls=300, max_cost_usd=5.0, run_max_cost_usd=50.0, max_consecutive_refusals=12)
     off = resolve(composed(*LITELLM, "budget.max_calls=null", "budget.run_max_cost_usd=null"),
-                  plugins.registry()).budget
+                  plugins.registry()).episode.budget
     assert (off.max_calls, off.run_max_cost_usd, off.max_cost_usd) == (None, None, 5.0)
 
 
@@ -179,7 +179,7 @@ def test_budgets_change_neither_the_fingerprint_nor_the_run_directory(litellm):
     raised = resolve(composed(*LITELLM, "budget.max_calls=1000", "budget.max_input_tokens=5",
                               "budget.max_cost_usd=99", "budget.run_max_cost_usd=1000",
                               "budget.max_consecutive_refusals=3"), plugins.registry())
-    assert raised.budget != base.budget and fingerprint(raised) == fingerprint(base)
+    assert raised.episode.budget != base.episode.budget and fingerprint(raised) == fingerprint(base)
     with initialize_config_module("roboicl_conf", version_base="1.3"):
         cfg = compose("config", return_hydra_config=True)
     excluded = set(cfg.hydra.job.config.override_dirname.exclude_keys)

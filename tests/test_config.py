@@ -27,19 +27,19 @@ def test_defaults_compose_to_the_main_job():
     s = resolve(cfg, plugins.registry())
     assert s.embodiment == "franka" and s.model == "scripted" and s.memory == "anchored"
     assert [t.name for t in s.tasks] == ["lift"]
-    assert s.shots == 0 and s.memory_slots == 25 and s.image_cap == 50 and s.horizon == "auto"
+    assert s.shots == 0 and s.episode.slots == 25 and s.episode.image_cap == 50 and s.episode.horizon == "auto"
 
 
 @pytest.mark.parametrize("shots,j,b", [(0, 12, 25), (1, 12, 12), (2, 5, 5), (3, 5, 5)])
 def test_auto_context_allocation_follows_the_paper(shots, j, b):
     s = resolve(composed(f"shots={shots}"), plugins.registry())
-    assert (s.blocks_per_demo, s.memory_slots) == (j, b)
+    assert (s.blocks_per_demo, s.episode.slots) == (j, b)
 
 
 def test_explicit_knobs_win():
     s = resolve(composed("shots=1", "blocks_per_demo=8", "memory_slots=16", "task=stack",
                          "layouts=[3,5]", "memory=first_recent"), plugins.registry())
-    assert (s.blocks_per_demo, s.memory_slots, s.layouts) == (8, 16, (3, 5))
+    assert (s.blocks_per_demo, s.episode.slots, s.layouts) == (8, 16, (3, 5))
     assert s.tasks[0].name == "stack" and s.memory == "first_recent"
 
 
@@ -132,8 +132,8 @@ def test_window_method_changes_the_resume_fingerprint():
 
 def test_shot_scaling_preset_uses_gripper_event_windows_like_the_paper():
     s = resolve(composed("experiment=shot_scaling", "shots=3"), plugins.registry())
-    assert (s.horizon, s.blocks_per_demo, s.memory_slots) == (15, 5, 5)
-    assert s.extra["window_method"] == "gripper_events"
+    assert (s.episode.horizon, s.blocks_per_demo, s.episode.slots) == (15, 5, 5)
+    assert s.window_method == "gripper_events"
 
 
 def test_cli_reports_a_damaged_demonstration_store_in_one_line(tmp_path):

@@ -237,7 +237,7 @@ def test_auto_blocks_fit_a_short_demonstration_and_explicit_blocks_do_not(toy_se
     emb = factory()
     spec = emb.spec
     emb.close()
-    horizon = resolve_horizon(auto.horizon, auto.step_limit_for(task))
+    horizon = resolve_horizon(auto.episode.horizon, auto.step_limit_for(task))
     with caplog.at_level("WARNING", logger="roboicl"):
         bundle = build_train(auto, task, spec, horizon, factory, progress=False)
     assert len(bundle.episodes[0].starts) == 3 < auto.blocks_per_demo == 12

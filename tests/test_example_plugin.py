@@ -53,7 +53,7 @@ def test_plugin_config_selects_the_robot_and_its_default_task(example):
     s = resolve(composed("embodiment=example_arm", "memory=gripper_events", "shots=1"), example)
     assert s.embodiment == "example_arm" and [t.name for t in s.tasks] == ["place_cube"]
     assert s.embodiment_options == {"width": 640, "height": 480, "render": True, "ik_iterations": 3}
-    assert s.memory == "gripper_events" and (s.blocks_per_demo, s.memory_slots) == (12, 12)
+    assert s.memory == "gripper_events" and (s.blocks_per_demo, s.episode.slots) == (12, 12)
 
 
 def test_an_episode_runs_through_the_core_executor(example):

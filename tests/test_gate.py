@@ -473,7 +473,8 @@ def test_experiment_config_compares_replanning_with_gating():
     gated = resolve(composed("experiment=jev_gate", "gate=jev"), reg)
     for s in (pure, gated):
         assert s.embodiment == "bimanual" and [t.name for t in s.tasks] == ["pick_by_language", "stack_by_language"]
-        assert (s.horizon, s.plan_rows, s.max_reused_segments, s.memory_slots, s.shots) == (5, 20, 1, 25, 0)
+        e = s.episode
+        assert (e.horizon, e.plan_rows, e.max_reused_segments, e.slots, s.shots) == (5, 20, 1, 25, 0)
         assert s.model == "scripted" and s.model_options["latency_s"] > 0 and s.model_options["noise_m"] > 0
     assert isinstance(make_gate(pure), NoGate)
     jev_gate = make_gate(gated)
@@ -486,7 +487,7 @@ def test_defaults_keep_pure_replanning_and_old_fingerprints():
     from roboicl_core.settings import resolve
 
     s = resolve(composed(), plugins.registry())
-    assert s.gate == "none" and s.plan_rows is None and s.max_reused_segments is None
+    assert s.gate == "none" and s.episode.plan_rows is None and s.episode.max_reused_segments is None
     assert "plan_rows" not in json.dumps(dataclasses.asdict(s)["gate_options"])
     with_plan = resolve(composed("plan_rows=20"), plugins.registry())
     assert fingerprint(with_plan) != fingerprint(s)

@@ -638,7 +638,7 @@ def test_simulator_episodes_through_litellm_break_no_provider_rule(srv, demo_sto
     print(_table_row(f"{embodiment}/{task} {name}", path, k, effort, srv, calls))
     assert [(v.rule, v.message) for v in srv.violations] == []
     assert calls == sum(srv.bodies.values()) >= 5
-    _fits_every_provider_at_the_image_cap(srv, settings.image_cap)
+    _fits_every_provider_at_the_image_cap(srv, settings.episode.image_cap)
 
 
 def _fits_every_provider_at_the_image_cap(srv, cap: int) -> None:

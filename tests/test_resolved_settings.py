@@ -51,12 +51,12 @@ def toy_run(third_party, tmp_path):
 
 def _horizon(settings):
     task = settings.tasks[0]
-    return resolve_horizon(settings.horizon, settings.step_limit_for(task))
+    return resolve_horizon(settings.episode.horizon, settings.step_limit_for(task))
 
 
 def test_a_run_that_lowers_j_states_the_resolved_j_b_and_h_in_every_report(toy_run):
     settings = toy_run(shots=1, horizon=2)  # J auto (12 asked), B auto, H 2
-    assert (settings.blocks_per_demo, settings.memory_slots) == (12, 12)
+    assert (settings.blocks_per_demo, settings.episode.slots) == (12, 12)
     rows = run_suite(settings, progress=False)
     run_dir = Path(settings.run_dir)
     row = rows[0]

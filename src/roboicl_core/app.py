@@ -48,9 +48,9 @@ def check_before_start(settings: RunSettings) -> None:
     for task in settings.tasks:
         terminal = settings.shots if task.terminal_fallback or settings.window_method == "terminal_fallback" else 0
         selector = fit_to_images(
-            base, settings.image_cap - train_images(settings.shots, settings.blocks_per_demo, terminal))
+            base, settings.episode.image_cap - train_images(settings.shots, settings.blocks_per_demo, terminal))
         step_limit = settings.step_limit_for(task)
-        horizon = resolve_horizon(settings.horizon, step_limit)
+        horizon = resolve_horizon(settings.episode.horizon, step_limit)
         if settings.shots and not settings.blocks_auto and settings.blocks_per_demo * horizon > task.step_limit:
             raise ConfigError(
                 f"blocks_per_demo={settings.blocks_per_demo} windows of horizon={horizon} need "
@@ -58,21 +58,21 @@ def check_before_start(settings: RunSettings) -> None:
                 f"end by its step limit of {task.step_limit}; lower blocks_per_demo or horizon "
                 f"(blocks_per_demo=auto takes what each demonstration holds)."
             )
-        max_shown = selector.max_shown(settings.memory_slots)
+        max_shown = selector.max_shown(settings.episode.slots)
         unbounded = max_shown is None
         if unbounded:  # one shown interaction per nominal chunk
             max_shown = -(-step_limit // horizon)
         check_image_budget(
             shots=settings.shots,
             blocks_per_demo=settings.blocks_per_demo,
-            slots=settings.memory_slots,
-            image_cap=settings.image_cap,
+            slots=settings.episode.slots,
+            image_cap=settings.episode.image_cap,
             terminal_observations=terminal,
             max_shown=max_shown,
             selector=settings.memory,
             unbounded=unbounded,
             # bounded: max_shown is the selector's own int
-            live_images=None if unbounded else live_image_bound(selector, settings.memory_slots, cast(int, max_shown)),
+            live_images=None if unbounded else live_image_bound(selector, settings.episode.slots, cast(int, max_shown)),
         )
 
 

@@ -48,7 +48,7 @@ log = logging.getLogger("roboicl")
 def fingerprint(settings: RunSettings) -> str:
     """Hash of every setting that changes what an episode does (not where it is written).
 
-    Budgets (``settings.budget``) are left out on purpose: raising one must resume the run, not
+    Budgets (``settings.episode.budget``) are left out on purpose: raising one must resume the run, not
     start it over.
     """
     keys = {
@@ -56,15 +56,15 @@ def fingerprint(settings: RunSettings) -> str:
         "model": settings.model, "model_options": settings.model_options,
         "memory": settings.memory, "memory_options": settings.memory_options,
         "gate": settings.gate, "gate_options": settings.gate_options, "shots": settings.shots,
-        "blocks_per_demo": settings.blocks_per_demo, "memory_slots": settings.memory_slots,
-        "horizon": settings.horizon, "image_cap": settings.image_cap,
-        "max_corrections": settings.max_corrections, "step_limit": settings.step_limit,
+        "blocks_per_demo": settings.blocks_per_demo, "memory_slots": settings.episode.slots,
+        "horizon": settings.episode.horizon, "image_cap": settings.episode.image_cap,
+        "max_corrections": settings.episode.max_corrections, "step_limit": settings.episode.step_limit,
     }
     # Only when set, so runs from before action reuse keep their fingerprints (and resume).
-    if settings.plan_rows is not None:
-        keys["plan_rows"] = settings.plan_rows
-    if settings.max_reused_segments is not None:
-        keys["max_reused_segments"] = settings.max_reused_segments
+    if settings.episode.plan_rows is not None:
+        keys["plan_rows"] = settings.episode.plan_rows
+    if settings.episode.max_reused_segments is not None:
+        keys["max_reused_segments"] = settings.episode.max_reused_segments
     if settings.shots and settings.demos != "store":
         keys["demos"], keys["demos_options"] = settings.demos, settings.demos_options
     if settings.shots and settings.window_method != "uniform":
@@ -91,12 +91,12 @@ def resolved_settings(result: EpisodeResult, settings: RunSettings, train: Any =
     else:
         blocks, method, demos = (settings.blocks_per_demo if shots else 0), None, []
     resolved: dict[str, Any] = {
-        "blocks_per_demo": blocks, "memory_slots": settings.memory_slots, "horizon": result.horizon,
+        "blocks_per_demo": blocks, "memory_slots": settings.episode.slots, "horizon": result.horizon,
         "plan_rows": result.plan_rows or result.horizon, "window_method": method if shots else None,
         "demonstrations": demos,
     }
     requested = requested_settings(settings)
-    if settings.plan_rows is None:  # P = H, as resolved
+    if settings.episode.plan_rows is None:  # P = H, as resolved
         del requested["plan_rows"]
     if not shots or method is None:  # no TRAIN: J and the window method are moot
         del requested["blocks_per_demo"], requested["window_method"]
@@ -110,8 +110,8 @@ def requested_settings(settings: RunSettings) -> dict[str, Any]:
     """J, B, H, P and the window method as the configuration asked for them (``auto`` kept as such)."""
     return {
         "blocks_per_demo": "auto" if settings.blocks_auto else settings.blocks_per_demo,
-        "memory_slots": "auto" if settings.slots_auto else settings.memory_slots,
-        "horizon": settings.horizon, "plan_rows": settings.plan_rows, "window_method": settings.window_method,
+        "memory_slots": "auto" if settings.slots_auto else settings.episode.slots,
+        "horizon": settings.episode.horizon, "plan_rows": settings.episode.plan_rows, "window_method": settings.window_method,
     }
 
 
@@ -341,7 +341,7 @@ class EpisodeRunner:
 
         settings = self.settings
         self.prepare()
-        train = self._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
+        train = self._train(task, resolve_horizon(settings.episode.horizon, settings.step_limit_for(task)))
         if self.embodiment is None:
             self.embodiment = self.make_embodiment()
         key = episode_key(task.name, layout, settings.shots, settings.seed)
@@ -391,7 +391,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
         for layout in settings.layouts
         if episode_key(task.name, layout, settings.shots, settings.seed) not in done
     ]
-    cap = settings.budget.run_max_cost_usd
+    cap = settings.episode.budget.run_max_cost_usd
 
     def check_run_budget(left: int) -> None:
         spent = run_cost(rows)
@@ -410,7 +410,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
         plugins.hook().roboicl_episode_end(context=episode_context(settings, task, layout), result=row)
         bar.update(1)
         bar.set_postfix(mean_score=f"{sum(r['score'] for r in rows) / len(rows):.1f}")
-        if settings.budget.limits_cost and not warned and row["model_calls"] and row["cost_usd"] is None:
+        if settings.episode.budget.limits_cost and not warned and row["model_calls"] and row["cost_usd"] is None:
             warned.append(True)
             log.warning("roboicl: the model reported no price (litellm's price map does not know it), "
                         "so budget.max_cost_usd and budget.run_max_cost_usd count nothing for it; "
@@ -423,7 +423,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
             # TRAIN is recorded here, once per task: local workers only read the store, Ray actors
             # receive the bundles.
             for task in dict.fromkeys(t for t, _ in todo):
-                runner._train(task, resolve_horizon(settings.horizon, settings.step_limit_for(task)))
+                runner._train(task, resolve_horizon(settings.episode.horizon, settings.step_limit_for(task)))
             runner.close()
             if remote:
                 from .ray_executor import run_on_ray

@@ -18,7 +18,7 @@ from .budget import Budget
 from .episode import EpisodeSettings
 from .horizon import resolve_horizon
 from .options import OptionError, check_options, task_named
-from .plugins import Registry, UnknownPluginError
+from .plugins import Registry
 from .types import WINDOW_METHODS, TaskSpec
 
 MAX_HORIZON = 50
@@ -45,7 +45,7 @@ class RunSettings:
     blocks_per_demo: int
     episode: EpisodeSettings
     """What each episode runs with (H, B, the image cap, step limit, corrections, plan rows, budget),
-    handed to the episode loop as it is; the flat names below (``horizon``, ``memory_slots``...) read it."""
+    handed to the episode loop as it is."""
     layouts: tuple[int, ...]
     seed: int
     episodes: int
@@ -81,54 +81,7 @@ class RunSettings:
     """``export.*`` (format, out, episodes, env_type, overwrite) for the ``export`` command."""
 
     def step_limit_for(self, task: TaskSpec) -> int:
-        return self.step_limit or task.step_limit
-
-    @property
-    def horizon(self) -> int | str:
-        """H: rows executed per act call (``auto``: from the task's step limit)."""
-        return self.episode.horizon
-
-    @property
-    def memory_slots(self) -> int:
-        """B: LIVE interactions shown per request."""
-        return self.episode.slots
-
-    @property
-    def image_cap(self) -> int:
-        return self.episode.image_cap
-
-    @property
-    def max_corrections(self) -> int:
-        return self.episode.max_corrections
-
-    @property
-    def step_limit(self) -> int | None:
-        """The step limit of every task (``None``: each task's own)."""
-        return self.episode.step_limit
-
-    @property
-    def plan_rows(self) -> int | None:
-        """Rows predicted per act call (``None``: H); H of them execute per segment, a gate may reuse more."""
-        return self.episode.plan_rows
-
-    @property
-    def max_reused_segments(self) -> int | None:
-        """Most gate-approved segments per plan (``None``: as many as ``plan_rows`` holds)."""
-        return self.episode.max_reused_segments
-
-    @property
-    def budget(self) -> Budget:
-        """Spending limits per episode and per run (``budget.*``); never part of the resume fingerprint."""
-        return self.episode.budget
-
-    @property
-    def extra(self) -> dict[str, Any]:
-        """Deprecated: ``window_method``, ``append`` and ``repair`` are fields now."""
-        import warnings
-
-        warnings.warn("RunSettings.extra is deprecated; read settings.window_method, settings.append and "
-                      "settings.repair", DeprecationWarning, stacklevel=2)
-        return {"window_method": self.window_method, "append": self.append, "repair": self.repair}
+        return self.episode.step_limit or task.step_limit
 
 
 def auto_blocks(shots: int) -> int:
@@ -461,4 +414,4 @@ RATE_KNOBS = ("max_requests_per_minute", "max_tokens_per_minute")
 
 
 
-__all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots", "UnknownPluginError"]
+__all__ = ["ConfigError", "RunSettings", "resolve", "auto_blocks", "auto_slots"]
