@@ -82,13 +82,20 @@ COMMANDS: dict[str, Command] = {
         keys=(),
     ),
     "view": Command(
-        "Write the HTML viewer of a run (episode pages) or the comparison page of a sweep.",
-        f"{PROG} view RUN_DIR [--serve] [--port N] [--force] [--rerun EPISODE]   or   {PROG} view SWEEP_DIR",
+        "Write the HTML viewer of a run (episode pages), a page comparing two runs, or a sweep's page.",
+        f"{PROG} view RUN_DIR [--serve] [--port N] [--force] [--rerun EPISODE]   or   "
+        f"{PROG} view RUN_A RUN_B [--out FILE]   or   {PROG} view SWEEP_DIR",
         (f"{PROG} view runs/franka-scripted/shots=1 --serve",
+         f"{PROG} view runs/franka-scripted/shots=0 runs/franka-scripted/shots=1",
          f"{PROG} view multirun/franka-scripted"),
-        "RUN_DIR/viewer.html and episodes/<key>/viewer.html (--serve serves them on 127.0.0.1 and rebuilds "
-        "a page as its episode grows); for a sweep directory, each job's viewer and SWEEP_DIR/comparison.html "
-        "(the sweep page: one row per job, linked to its viewer).",
+        "RUN_DIR/viewer.html and episodes/<key>/viewer.html (per episode: calls filterable by outcome, gate "
+        "and arm, the video seeking to a call's observation, commanded vs measured end-effector pose, joints, "
+        "and latency, token and cost timelines per call; --serve serves them on 127.0.0.1 and rebuilds a page "
+        "as its episode grows); with RUN_B, both viewers and RUN_A/compare.html (or --out FILE): the settings "
+        "each run resolved, their summaries, and each episode both ran (same task, layout, seed) with overlaid "
+        "score, end-effector, token and cost curves and both videos; for a sweep directory, each job's viewer "
+        "and SWEEP_DIR/comparison.html (the sweep page: per-task charts of mean score and success rate per "
+        "sweep point with 95 % intervals, Student t and Wilson, and one row per job, linked to its viewer).",
         keys=(),
     ),
     "plugins": Command(
@@ -327,7 +334,7 @@ def complete(request: str, hydra_query: Callable[[], None]) -> int:
         command, rest = words[0], rest.lstrip()[len(words[0]):].lstrip()
         words = words[1:]
     if command in ("report", "view", "plugins"):  # a directory, or nothing: the shell's own completion
-        print(" ".join(c for c in ("--serve", "--port", "--force", "--rerun") if command == "view"
+        print(" ".join(c for c in ("--serve", "--port", "--force", "--rerun", "--out") if command == "view"
                        and words and not new_word and c.startswith(words[-1]) and words[-1].startswith("-")))
         return 0
     os.environ["COMP_LINE"] = f"roboicl {rest}"

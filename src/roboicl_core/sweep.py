@@ -10,11 +10,15 @@ J, B, H, P and the window method are what each job resolved (its ``settings.json
 when every task ran with it, else one per task. Wall time is the job's: from its ``provenance.json``
 (written when its suite starts) to its last ``results.jsonl`` line, not the sum of its episodes' walls
 (episodes may run in parallel).
+
+Each job's per-task figures carry 95 % intervals, computed here and nowhere else: the Wilson score
+interval for the success rate (``wilson_interval``) and the Student t interval for the mean score
+(``mean_interval``, clipped to the score's 0–100 range); with one episode the mean has no interval.
 """
 
 from __future__ import annotations
 
-import html
+import math
 import statistics
 from pathlib import Path
 from typing import Any
@@ -25,6 +29,53 @@ from .report import run_settings, summarise
 #: The comparison's resolved-setting columns (header, key), as each job's ``settings.json`` and rows state them.
 SETTING_COLUMNS = (("K", "shots"), ("J", "blocks_per_demo"), ("B", "memory_slots"), ("H", "horizon"),
                    ("P", "plan_rows"), ("windows", "window_method"))
+
+
+#: The normal quantile of a two-sided 95 % interval.
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % for the default ``z``); (0, 1) with no trials."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    # Exact at the ends: no success gives 0, all successes 1 (not 1e-17 away from them).
+    return (0.0 if successes == 0 else max(0.0, centre - half)), (1.0 if successes == n else min(1.0, centre + half))
+
+
+def mean_interval(values: list[float], level: float = 0.95,
+                  bounds: tuple[float, float] = (0.0, 100.0)) -> tuple[float, float] | None:
+    """The Student t interval of the mean of ``values`` (sample standard deviation, n - 1 degrees of
+    freedom), clipped to ``bounds``; ``None`` for fewer than two values."""
+    n = len(values)
+    if n < 2:
+        return None
+    # scipy comes with robosuite (a core dependency); imported only where a sweep is summarised.
+    from scipy.stats import t  # type: ignore[import-untyped, unused-ignore]
+
+    mean = statistics.fmean(values)
+    half = float(t.ppf(0.5 + level / 2, n - 1)) * statistics.stdev(values) / math.sqrt(n)
+    return max(bounds[0], mean - half), min(bounds[1], mean + half)
+
+
+def task_intervals(episodes: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per task: episodes, mean score with its t interval, success rate with its Wilson interval."""
+    by_task: dict[str, list[dict[str, Any]]] = {}
+    for e in episodes:
+        by_task.setdefault(str(e["task"]), []).append(e)
+    out = {}
+    for task, rows in sorted(by_task.items()):
+        scores = [float(r["score"]) for r in rows]
+        wins = sum(1 for r in rows if r["success"])
+        ci = mean_interval(scores)
+        out[task] = {"episodes": len(rows), "mean_score": statistics.fmean(scores),
+                     "score_ci95": list(ci) if ci is not None else None,
+                     "success_rate": wins / len(rows), "success_ci95": list(wilson_interval(wins, len(rows)))}
+    return out
 
 
 def is_sweep(path: str | Path) -> bool:
@@ -77,7 +128,7 @@ def gather(sweep_dir: str | Path) -> list[dict[str, Any]]:
         rows.append({
             "job": name,
             "knobs": {k: job_given.get(k, "(default)") for k in differ},
-            **{key: _resolved(tasks, key) for _, key in SETTING_COLUMNS},
+            **{key: resolved_value(tasks, key) for _, key in SETTING_COLUMNS},
             "memory": first["memory"],
             "gate": first["gate"],
             "model": first["model"],
@@ -86,6 +137,7 @@ def gather(sweep_dir: str | Path) -> list[dict[str, Any]]:
             "score_std": statistics.pstdev(scores) if len(scores) > 1 else 0.0,
             "success_rate": sum(1 for e in episodes if e["success"]) / len(episodes),
             "tasks": {k: v["mean_score"] for k, v in s["tasks"].items()},
+            "task_intervals": task_intervals(episodes),
             "model_calls": res["model_calls"],
             "tokens_in": res["tokens_in"],
             "tokens_cached": res["tokens_cached"],
@@ -98,7 +150,7 @@ def gather(sweep_dir: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _resolved(tasks: dict[str, dict[str, Any]], key: str) -> Any:
+def resolved_value(tasks: dict[str, dict[str, Any]], key: str) -> Any:
     """One task-independent value, or ``{task: value}`` where the job's tasks resolved it differently."""
     values = {name: t.get(key) for name, t in tasks.items()}
     distinct = {repr(v) for v in values.values()}  # values may be lists (demonstrations) or None
@@ -143,21 +195,11 @@ def comparison_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def comparison_html(rows: list[dict[str, Any]], links: dict[str, str]) -> str:
-    tasks = sorted({t for r in rows for t in r["tasks"]})
-    esc = html.escape
-    head = "".join(f"<th>{esc(h)}</th>" for h in _head(tasks))
-    body = []
-    for r in rows:
-        cells = _cells(r, tasks)
-        first = f'<a href="{esc(links[r["job"]])}">{esc(cells[0])}</a>' if r["job"] in links else esc(cells[0])
-        body.append("<tr><td>" + first + "</td>" + "".join(f"<td>{esc(c)}</td>" for c in cells[1:]) + "</tr>")
-    return ("<!doctype html><html><head><meta charset='utf-8'><title>RoboICL sweep</title><style>"
-            "body{font:14px system-ui,sans-serif;margin:2em}table{border-collapse:collapse}"
-            "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child"
-            "{text-align:left}th{background:#f4f4f4}</style></head><body><h1>Multirun comparison</h1>"
-            f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
-            "<p>Overall is the unweighted mean of task means; ± is the standard deviation of episode scores. "
-            "Each job links its episode pages.</p></body></html>")
+    """The sweep page: per-task charts with 95 % intervals, then the comparison table (each job linked)."""
+    from .viewer.pages import sweep_html
+
+    return sweep_html(rows, links, _head(sorted({t for r in rows for t in r["tasks"]})),
+                      [_cells(r, sorted({t for q in rows for t in q["tasks"]})) for r in rows])
 
 
 def write_comparison(sweep_dir: str | Path, pages: bool = False) -> list[dict[str, Any]]:
@@ -177,4 +219,5 @@ def write_comparison(sweep_dir: str | Path, pages: bool = False) -> list[dict[st
     return rows
 
 
-__all__ = ["comparison_html", "comparison_markdown", "gather", "is_sweep", "write_comparison"]
+__all__ = ["Z95", "comparison_html", "comparison_markdown", "gather", "is_sweep", "mean_interval", "resolved_value",
+           "task_intervals", "wilson_interval", "write_comparison"]

@@ -24,7 +24,8 @@ from markupsafe import Markup
 
 from ..artifacts import atomic_write_text, read_jsonl
 from ..report import summarise
-from .plots import act_plot, score_strip
+from .charts import arm_charts, call_timelines
+from .plots import act_plot, interval_chart, score_strip
 from .read import (
     KIND_LABELS,
     PAGE,
@@ -33,11 +34,13 @@ from .read import (
     Item,
     RequestContext,
     _read_json,
+    call_flags,
     check_run_dir,
     episode_keys,
     esc,
     inside_run,
     load_episode,
+    video_frame_steps,
 )
 
 #: The pages' stylesheet and script (package data, inlined into every page so it opens from disk).
@@ -237,9 +240,10 @@ class _Card:
     """The act matrix and receipts as JSON."""
     files: list[tuple[str, str]]
     """(href, name) of the request and reply files."""
+    filter: _Filter
 
 
-def _card(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | None) -> _Card:
+def _card(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | None, flt: _Filter) -> _Card:
     req, reply = call.request, call.reply or {}
     usage = reply.get("usage") or {}
     before, after = call.score_before, call.score_after
@@ -275,7 +279,29 @@ def _card(call: CallView, view: EpisodeView, train_ref: tuple[str, ...] | None) 
         raw=json.dumps(raw, indent=1),
         files=[(f"{d}/{call.index:04d}.json", name)
                for d, name, there in (("requests", "request (stored as a delta)" if call.request_is_delta else "request", req),
-                                      ("replies", "reply", call.reply)) if there])
+                                      ("replies", "reply", call.reply)) if there],
+        filter=flt)
+
+
+@dataclass
+class _Filter:
+    """What the calls filter and the video seek read from a call's table row and card (``data-*``)."""
+
+    group: str
+    """executed, refused, hold or pending."""
+    gated: bool
+    """A gate judged the plan (and perhaps reused it)."""
+    arms: str
+    """The arms its executed rows moved, space-separated."""
+    frame: int | None
+    """The video frame of the observation the call answered (``None``: not in the video)."""
+
+
+def _filter(c: CallView, view: EpisodeView, frames: Sequence[int]) -> _Filter:
+    flags = call_flags(c, view.arms)
+    step = c.request.step if c.request is not None else None
+    frame = frames.index(step) if step is not None and step in frames and view.has_video else None
+    return _Filter(flags["group"], bool(flags["gated"]), " ".join(flags["arms"]), frame)
 
 
 @dataclass
@@ -291,16 +317,19 @@ class _CallRow:
     tokens_in: Any
     hit_rate: Any
     note: str
+    latency: Any
+    filter: _Filter
 
 
-def _call_row(c: CallView) -> _CallRow:
+def _call_row(c: CallView, flt: _Filter) -> _CallRow:
     usage = (c.reply or {}).get("usage") or {}
     executed = next((r for k, r in c.receipts if k == "execution"), None)
     return _CallRow(
         c.index, c.request.step if c.request else "–", c.kind,
         f"{executed.get('executed_steps', 0)}/{executed.get('predicted_steps', '?')}" if executed else "0",
         float(c.score_before["score"]) if c.score_before else None, usage.get("input_tokens"),
-        usage.get("cache_hit_rate"), c.note or (c.reply or {}).get("error") or c.arguments_error or "")
+        usage.get("cache_hit_rate"), c.note or (c.reply or {}).get("error") or c.arguments_error or "",
+        usage.get("latency_s"), flt)
 
 
 def episode_html(view: EpisodeView, run_title: str) -> str:
@@ -308,13 +337,21 @@ def episode_html(view: EpisodeView, run_title: str) -> str:
     first_request = next((c.request for c in view.calls if c.request is not None), None)
     first = next((c.request for c in view.calls if c.request is not None and c.request.train), None)
     train_ref = first.train_signature if first else None
+    frames = video_frame_steps(view)
+    filters = [_filter(c, view, frames) for c in view.calls]
+    groups = sorted({f.group for f in filters}, key=["executed", "refused", "hold", "pending"].index)
     return _render(
         "episode.html.j2", run_title=run_title, key=view.key, row=row, notes=view.notes,
         title=f"{row.get('task', view.key)} · layout {row.get('layout', '?')}" if row else view.key,
         has_video=view.has_video,
         poster=next((c.request.live[0].sha256 or "" for c in view.calls
                      if c.request is not None and c.request.live and c.request.live[0].kind == "obs"), None),
-        calls=[_card(c, view, train_ref) for c in view.calls], call_rows=[_call_row(c) for c in view.calls],
+        calls=[_card(c, view, train_ref, f) for c, f in zip(view.calls, filters)],
+        call_rows=[_call_row(c, f) for c, f in zip(view.calls, filters)],
+        frames=len(frames), groups=groups, any_gated=any(f.gated for f in filters), arms=view.arms,
+        arm_charts=[(a.arm, [Markup(p) for p in a.pose], Markup(a.joints) if a.joints else None)
+                    for a in arm_charts(view)],
+        timelines=[Markup(t) for t in call_timelines(view)],
         score_strip=Markup(score_strip(view, row.get("step_limit"))),
         instructions=first_request.instructions if first_request is not None else "",
         train=first.train if first is not None else None,
@@ -338,6 +375,31 @@ def index_html(run_dir: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str
         "index.html.j2", title=f"RoboICL run {run_dir.resolve().name}", subtitle=" · ".join(sub), s=summarise(rows),
         plots=[p for p in ("scores.png", "calls.png") if (run_dir / p).exists()],
         episodes=[(key, by_key.get(key), (run_dir / "episodes" / key / "video.mp4").exists()) for key in keys])
+
+
+def sweep_charts(rows: Sequence[dict[str, Any]]) -> list[Markup]:
+    """One chart per task over the sweep's jobs: mean score (t interval) and success rate (Wilson
+    interval), both in percent with 95 % intervals (``sweep.task_intervals``)."""
+    labels = [", ".join(f"{k}={v}" for k, v in r["knobs"].items()) or r["job"] for r in rows]
+    tasks = sorted({t for r in rows for t in r.get("task_intervals") or {}})
+    charts = []
+    for n, task in enumerate(tasks):
+        stats = [(r.get("task_intervals") or {}).get(task) for r in rows]
+        score = [(s["mean_score"], *(s["score_ci95"] or (None, None))) if s else None for s in stats]
+        success = [(100 * s["success_rate"], 100 * s["success_ci95"][0], 100 * s["success_ci95"][1]) if s else None
+                   for s in stats]
+        episodes = sorted({s["episodes"] for s in stats if s})
+        charts.append(Markup(interval_chart(
+            f"{task} (n = {'/'.join(map(str, episodes))} episodes per point)", labels,
+            [("mean score, t interval", "#3572b0", score), ("success %, Wilson interval", "#3b9b5a", success)],
+            chart_id=f"sweep-task-{n}")))
+    return charts
+
+
+def sweep_html(rows: Sequence[dict[str, Any]], links: dict[str, str], head: Sequence[str],
+               cells: Sequence[Sequence[str]]) -> str:
+    """The sweep page (``sweep.comparison_html``): per-task interval charts, then the comparison table."""
+    return _render("sweep.html.j2", head=head, rows=list(zip(rows, cells)), links=links, charts=sweep_charts(rows))
 
 
 # --------------------------------------------------------------------------------------------------

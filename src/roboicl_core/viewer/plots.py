@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 
 from .read import ARM_COLUMNS, KIND_LABELS, EpisodeView, esc
 
@@ -151,4 +152,181 @@ def score_strip(view: EpisodeView, step_limit: int | None) -> str:
     out.append(f'<text x="{left + pw / 2:.0f}" y="{h - 2}" class="tick" text-anchor="middle">'
                f'privileged score (never shown to the model) · ticks: model calls</text>')
     out.append("</svg>")
+    return "".join(out)
+
+
+# --------------------------------------------------------------------------------------------------
+# Charts over a whole episode (steps or calls), of two runs, and of a sweep
+# --------------------------------------------------------------------------------------------------
+
+#: Colours for series that are not x/y/z (joints, runs, sweep series), distinguishable side by side.
+PALETTE = ("#3572b0", "#d1495b", "#3b9b5a", "#e08e0b", "#6b4fa0", "#1b998b", "#8c564b", "#c2185b")
+
+
+@dataclass
+class Series:
+    """One line of a chart: (x, y) points, drawn ``solid``, ``dashed`` (commanded) or as ``dots``."""
+
+    name: str
+    points: Sequence[tuple[float, float]]
+    color: str
+    style: str = "solid"
+
+
+def _tick(v: float) -> str:
+    """A tick label: three significant digits, and 0 for what rounds to it against the axis."""
+    if abs(v) >= 1e4:
+        return f"{v / 1e6:.3g}M" if abs(v) >= 1e6 else f"{v / 1e3:.3g}k"
+    return "0" if abs(v) < 1e-9 else f"{v:.3g}"
+
+
+def _ticks(lo: float, hi: float) -> list[float]:
+    return [lo, (lo + hi) / 2, hi] if hi > lo else [lo]
+
+
+def _span(values: Iterable[float], pad: float = 0.06) -> tuple[float, float]:
+    vs = [v for v in values if math.isfinite(v)]
+    if not vs:
+        return 0.0, 1.0
+    lo, hi = min(vs), max(vs)
+    if hi - lo < 1e-9:
+        d = abs(hi) * 0.05 or 0.5
+        return lo - d, hi + d
+    d = (hi - lo) * pad
+    return lo - d, hi + d
+
+
+def _frame(chart_id: str, title: str, w: int, h: int, box: tuple[float, float, float, float],
+           grid: Iterable[tuple[float, str]]) -> list[str]:
+    """A chart's opening: the svg element, the plot frame ``box`` (left, top, width, height) and the
+    horizontal grid lines at (pixel y, label)."""
+    left, top, pw, ph = box
+    out = [f'<svg class="chart" id="{esc(chart_id)}" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img" '
+           f'aria-label="{esc(title)}"><title>{esc(title)}</title>',
+           f'<rect x="{left}" y="{top}" width="{pw}" height="{ph}" class="frame"/>']
+    out.extend(f'<line x1="{left}" x2="{left + pw}" y1="{yv:.1f}" y2="{yv:.1f}" class="grid"/>'
+               f'<text x="{left - 3}" y="{yv + 3:.1f}" class="tick" text-anchor="end">{label}</text>'
+               for yv, label in grid)
+    return out
+
+
+def line_chart(title: str, series: Sequence[Series], *, chart_id: str, w: int = 300, h: int = 160,
+               xlabel: str = "step", ylim: tuple[float, float] | None = None,
+               xlim: tuple[float, float] | None = None, equal: bool = False) -> str:
+    """A small chart of numeric series with a legend under the title; ``equal`` keeps x and y to one
+    scale (a top view of a path)."""
+    left, right, top, bottom = 44, 8, 30, 22
+    pw, ph = w - left - right, h - top - bottom
+    xs = [p[0] for s in series for p in s.points]
+    ys = [p[1] for s in series for p in s.points]
+    x0, x1 = xlim or _span(xs, 0.0)
+    y0, y1 = ylim or _span(ys)
+    if equal:  # widen the narrower axis so one metre is as long on both
+        (x0, x1), (y0, y1) = _span(xs), _span(ys)
+        per = max((x1 - x0) / pw, (y1 - y0) / ph)
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        x0, x1, y0, y1 = cx - per * pw / 2, cx + per * pw / 2, cy - per * ph / 2, cy + per * ph / 2
+    x: Callable[[float], float] = (lambda v: left + pw * (v - x0) / ((x1 - x0) or 1.0))
+    y: Callable[[float], float] = (lambda v: top + ph * (y1 - v) / ((y1 - y0) or 1.0))
+    out = _frame(chart_id, title, w, h, (left, top, pw, ph), ((y(v), _tick(v)) for v in _ticks(y0, y1)))
+    for v, anchor in ((x0, "start"), (x1, "end")):
+        out.append(f'<text x="{x(v):.1f}" y="{h - 8}" class="tick" text-anchor="{anchor}">{_tick(v)}</text>')
+    out.append(f'<text x="{left + pw / 2:.0f}" y="{h - 8}" class="tick" text-anchor="middle">{esc(xlabel)}</text>')
+    for s in series:
+        pts = [(x(a), y(b)) for a, b in s.points if math.isfinite(a) and math.isfinite(b)]
+        if not pts:
+            continue
+        tip = f"<title>{esc(s.name)}</title>"
+        if s.style != "dots" and len(pts) > 1:
+            dash = ' stroke-dasharray="4 3"' if s.style == "dashed" else ""
+            out.append(f'<polyline points="{" ".join(f"{a:.1f},{b:.1f}" for a, b in pts)}" fill="none" '
+                       f'stroke="{s.color}" stroke-width="1.5"{dash} class="series">{tip}</polyline>')
+        if s.style == "dots" or len(pts) == 1 or (s.style == "solid" and len(pts) <= 60):
+            out.extend(f'<circle cx="{a:.1f}" cy="{b:.1f}" r="2" fill="{s.color}">{tip}</circle>' for a, b in pts)
+    out.append(f'<text x="{left}" y="11" class="ptitle">{esc(title)}</text>')
+    lx: float = left
+    for s in series:  # the legend: a short stroke in the series' style, then its name
+        dash = ' stroke-dasharray="4 3"' if s.style == "dashed" else ""
+        out.append(f'<line x1="{lx}" x2="{lx + 14}" y1="21" y2="21" stroke="{s.color}" stroke-width="2"{dash}/>'
+                   f'<text x="{lx + 17}" y="24" class="tick">{esc(s.name)}</text>')
+        lx += 26 + 6.2 * len(s.name)
+    out.append("</svg>")
+    return "".join(out)
+
+
+def call_bars(title: str, bars: Sequence[tuple[int, Sequence[tuple[float, str]], str]], *, chart_id: str,
+              unit: str, w: int = 540, h: int = 150, legend: Sequence[tuple[str, str]] = ()) -> str:
+    """One (stacked) bar per model call, linking to its card: ``(call, [(value, css class)], tooltip)``."""
+    left, right, top, bottom = 50, 8, 30, 22
+    pw, ph = w - left - right, h - top - bottom
+    hi = _nice_limit((sum(v for v, _ in segs) for _, segs, _ in bars), 1e-9)
+    n = max((i for i, _, _ in bars), default=0) + 1
+    bw = pw / n
+    out = _frame(chart_id, title, w, h, (left, top, pw, ph),
+                 ((top + ph * (1 - v / hi), _tick(v)) for v in (hi / 2, hi)))
+    for i, segs, tip in bars:
+        base: float = top + ph
+        parts = []
+        for v, cls in segs:
+            bh = ph * v / hi
+            base -= bh
+            parts.append(f'<rect x="{left + i * bw + 0.12 * bw:.1f}" y="{base:.1f}" width="{0.76 * bw:.1f}" '
+                         f'height="{bh:.1f}" class="{cls}"/>')
+        out.append(f'<a href="#call-{i}" class="bar" data-call="{i}"><title>{esc(tip)}</title>{"".join(parts)}</a>')
+    out.append(f'<text x="{left}" y="11" class="ptitle">{esc(title)}</text>')
+    lx: float = left
+    for name, cls in legend:
+        out.append(f'<rect x="{lx}" y="16" width="10" height="8" class="{cls}"/>'
+                   f'<text x="{lx + 13}" y="24" class="tick">{esc(name)}</text>')
+        lx += 24 + 6.2 * len(name)
+    out.append(f'<text x="{left}" y="{h - 8}" class="tick">call 0</text>'
+               f'<text x="{left + pw}" y="{h - 8}" class="tick" text-anchor="end">call {n - 1}</text>'
+               f'<text x="{left + pw / 2:.0f}" y="{h - 8}" class="tick" text-anchor="middle">{esc(unit)} per call</text>')
+    out.append("</svg>")
+    return "".join(out)
+
+
+def interval_chart(title: str, labels: Sequence[str],
+                   series: Sequence[tuple[str, str, Sequence[tuple[float, float | None, float | None] | None]]], *,
+                   chart_id: str, w: int = 460, h: int = 230, ylim: tuple[float, float] = (0.0, 100.0)) -> str:
+    """Points with 95 % interval bars over categorical sweep points: ``(name, colour, [(value, lo, hi)])``;
+    ``lo``/``hi`` ``None``: a point without an interval."""
+    left, right, top, bottom = 40, 10, 30, 46
+    pw, ph = w - left - right, h - top - bottom
+    lo, hi = ylim
+    y: Callable[[float], float] = (lambda v: top + ph * (hi - max(lo, min(hi, v))) / (hi - lo))
+    n = max(1, len(labels))
+    slot = pw / n
+    out = _frame(chart_id, title, w, h, (left, top, pw, ph), ((y(v), _tick(v)) for v in _ticks(lo, hi)))
+    for j, label in enumerate(labels):
+        cx = left + slot * (j + 0.5)
+        short = label if len(label) <= 2 + int(slot / 6) else label[: 1 + int(slot / 6)] + "…"
+        out.append(f'<text x="{cx:.1f}" y="{top + ph + 13}" class="tick" text-anchor="middle">{esc(short)}'
+                   f'<title>{esc(label)}</title></text>')
+    k = len(series)
+    for s_i, (name, color, values) in enumerate(series):
+        for j, point in enumerate(values):
+            if point is None:
+                continue
+            mean, a, b = point
+            cx = left + slot * (j + 0.5) + (s_i - (k - 1) / 2) * min(14.0, slot / (k + 1))
+            bars = ""
+            if a is None or b is None:
+                tip = f"{name} at {labels[j]}: {mean:.1f} (one episode: no interval)"
+            else:
+                tip = f"{name} at {labels[j]}: {mean:.1f} (95 % interval {a:.1f}–{b:.1f})"
+                bars = (f'<line x1="{cx:.1f}" x2="{cx:.1f}" y1="{y(a):.1f}" y2="{y(b):.1f}" stroke="{color}" '
+                        f'stroke-width="1.5"/><line x1="{cx - 4:.1f}" x2="{cx + 4:.1f}" y1="{y(a):.1f}" '
+                        f'y2="{y(a):.1f}" stroke="{color}"/><line x1="{cx - 4:.1f}" x2="{cx + 4:.1f}" '
+                        f'y1="{y(b):.1f}" y2="{y(b):.1f}" stroke="{color}"/>')
+            out.append(f'<g class="ci"><title>{esc(tip)}</title>{bars}'
+                       f'<circle cx="{cx:.1f}" cy="{y(mean):.1f}" r="3.2" fill="{color}"/></g>')
+    out.append(f'<text x="{left}" y="11" class="ptitle">{esc(title)}</text>')
+    lx: float = left
+    for name, color, _ in series:
+        out.append(f'<circle cx="{lx + 4}" cy="20" r="3.2" fill="{color}"/>'
+                   f'<text x="{lx + 11}" y="24" class="tick">{esc(name)}</text>')
+        lx += 24 + 6.2 * len(name)
+    out.append(f'<text x="{left + pw / 2:.0f}" y="{h - 6}" class="tick" text-anchor="middle">sweep point '
+               f'(bars: 95 % interval)</text></svg>')
     return "".join(out)

@@ -291,6 +291,133 @@ def load_episode(run_dir: str | os.PathLike[str], key: str, row: dict[str, Any] 
     return view
 
 
+# --------------------------------------------------------------------------------------------------
+# Trajectories and per-call accounting, derived from the requests, replies and receipts
+# --------------------------------------------------------------------------------------------------
+
+
+def state_prefixes(spec: dict[str, Any] | None, arms: Sequence[str]) -> dict[str, str]:
+    """Each arm's robot_state key prefix (``""`` for a single arm, e.g. ``"left_"`` for two)."""
+    found = {str(a.get("name")): str(a.get("state_prefix", "")) for a in (spec or {}).get("arms") or []
+             if isinstance(a, dict)}
+    return {arm: found.get(arm, "") for arm in arms}
+
+
+def _floats(state: dict[str, Any] | None, key: str, n: int | None = None) -> list[float] | None:
+    v = (state or {}).get(key)
+    if not isinstance(v, list) or (n is not None and len(v) != n):
+        return None
+    try:
+        return [float(x) for x in v]
+    except (TypeError, ValueError):
+        return None
+
+
+def _pose(state: dict[str, Any] | None, prefix: str) -> list[float] | None:
+    return _floats(state, f"{prefix}ee_pose", 7)
+
+
+@dataclass
+class Measured:
+    """One arm's proprioception at a decision point, as the request at that step carried it."""
+
+    step: int
+    pose: list[float] | None
+    """End-effector pose [x, y, z, qw, qx, qy, qz] (world frame)."""
+    joints: list[float] | None
+    gripper: float | None
+
+
+def decision_states(view: EpisodeView) -> list[tuple[int, dict[str, Any]]]:
+    """(step, robot_state) of each observation a request was built on, once per step, in step order.
+
+    The episode files hold proprioception only where a request carried it: at decision points, not at
+    every control step, and not after the last call (the final observation is never sent).
+    """
+    seen: dict[int, dict[str, Any]] = {}
+    for call in view.calls:
+        current = next((i for i in call.request.live if i.current), None) if call.request is not None else None
+        if current is not None and current.step is not None and current.state:
+            seen.setdefault(current.step, current.state)
+    return sorted(seen.items())
+
+
+def measured(view: EpisodeView) -> dict[str, list[Measured]]:
+    """Per arm, the measured pose, joints and gripper at each decision point."""
+    prefixes = state_prefixes(view.spec, view.arms)
+    states = decision_states(view)
+    return {arm: [Measured(step, _pose(s, p), _floats(s, f"{p}arm_joint_state"),
+                           (g[0] if (g := _floats(s, f"{p}ee_joint_state", 1)) else None))
+                  for step, s in states]
+            for arm, p in prefixes.items()}
+
+
+def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float], float]]]:
+    """Per arm, (step, commanded EE pose, gripper target) for every executed row.
+
+    Rebuilt as the executor accumulates a chunk (instructions: start from the latest observed pose;
+    ``p += d``, ``q = exp(r) ⊗ q``); each pose is stamped with the step at which it should be reached,
+    so it lines up with the pose measured at that step.
+    """
+    from ..geometry import accumulate_pose
+
+    prefixes = state_prefixes(view.spec, view.arms)
+    width = len(ARM_COLUMNS)
+    out: dict[str, list[tuple[int, list[float], float]]] = {arm: [] for arm in view.arms}
+    for call in view.calls:
+        req = call.request
+        receipt = next((r for k, r in call.receipts if k == "execution" and r.get("executed_steps")), None)
+        if req is None or receipt is None or not call.actions:
+            continue
+        current = next((i for i in req.live if i.current), None)
+        start = int(receipt["executed_step_interval"][0])
+        for a, arm in enumerate(view.arms):
+            pose = _pose(current.state if current else None, prefixes[arm])
+            if pose is None:
+                continue
+            for i, row in enumerate(call.actions[: int(receipt["executed_steps"])]):
+                seg = row[a * width:(a + 1) * width]
+                pose = [float(v) for v in accumulate_pose(pose, seg[:6])]
+                out[arm].append((start + i + 1, pose, float(seg[6])))
+    return out
+
+
+def video_frame_steps(view: EpisodeView) -> list[int]:
+    """The step shown by each frame of ``video.mp4``, in order.
+
+    The recorder writes one frame at reset and one after every committed interaction (an executed
+    chunk or a safety hold), so frame k shows the observation at the end of the k-th commit.
+    """
+    steps = [0]
+    for call in view.calls:
+        for kind, r in call.receipts:
+            iv = r.get("executed_step_interval")
+            committed = kind == "safety_hold" or (kind == "execution" and r.get("executed_steps"))
+            if committed and isinstance(iv, list) and len(iv) == 2 and isinstance(iv[1], int):
+                steps.append(iv[1])
+    return steps
+
+
+def call_flags(call: CallView, arms: Sequence[str]) -> dict[str, Any]:
+    """What the calls filter selects on: the outcome group, whether a gate judged or reused the plan,
+    and the arms whose executed rows moved (non-zero increments or a gripper change)."""
+    kind = call.kind
+    group = {"execution": "executed", "safety_hold": "hold", "no_receipt": "pending"}.get(kind, "refused")
+    kinds = [k for k, _ in call.receipts]
+    reused = any(r.get("reused_steps") for _, r in call.receipts)
+    executed = next((r for k, r in call.receipts if k == "execution" and r.get("executed_steps")), None)
+    moved = []
+    width = len(ARM_COLUMNS)
+    if executed is not None and call.actions:
+        rows = call.actions[: int(executed.get("executed_steps") or 0)]
+        for a, arm in enumerate(arms):
+            seg = [r[a * width:(a + 1) * width] for r in rows if len(r) >= (a + 1) * width]
+            grips = {round(s[6], 6) for s in seg}
+            if any(abs(v) > 1e-9 for s in seg for v in s[:6]) or len(grips) > 1:
+                moved.append(arm)
+    return {"group": group, "gated": "gate_vote" in kinds or reused, "reused": reused, "arms": moved}
+
+
 def _parse_arguments(call: CallView) -> None:
     call_json = (call.reply or {}).get("call")
     if not call_json:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..artifacts import read_jsonl
-from .read import ARM_COLUMNS, KIND_LABELS, EpisodeView, Item, check_run_dir, load_episode
+from .read import KIND_LABELS, EpisodeView, Item, _pose, check_run_dir, commanded_poses, load_episode, state_prefixes
 
 # --------------------------------------------------------------------------------------------------
 # Rerun recording (optional extra)
@@ -21,48 +21,6 @@ def camera_tiles(spec: dict[str, Any] | None) -> list[tuple[str, int, int]]:
     if len(cams) < 2:
         return []
     return [(str(c["name"]), int(c["tile_x"][0]), int(c["tile_x"][1])) for c in cams]
-
-
-def state_prefixes(spec: dict[str, Any] | None, arms: Sequence[str]) -> dict[str, str]:
-    """Each arm's robot_state key prefix (``""`` for a single arm, e.g. ``"left_"`` for two)."""
-    found = {str(a.get("name")): str(a.get("state_prefix", "")) for a in (spec or {}).get("arms") or []
-             if isinstance(a, dict)}
-    return {arm: found.get(arm, "") for arm in arms}
-
-
-def _pose(state: dict[str, Any] | None, prefix: str) -> list[float] | None:
-    pose = (state or {}).get(f"{prefix}ee_pose")
-    return [float(v) for v in pose] if isinstance(pose, list) and len(pose) == 7 else None
-
-
-def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float], float]]]:
-    """Per arm, (step, commanded EE pose, gripper target) for every executed row.
-
-    Rebuilt as the executor accumulates a chunk (instructions: start from the latest observed pose;
-    ``p += d``, ``q = exp(r) ⊗ q``); each pose is stamped with the step at which it should be reached,
-    so it lines up with the pose measured at that step.
-    """
-    from ..geometry import accumulate_pose
-
-    prefixes = state_prefixes(view.spec, view.arms)
-    width = len(ARM_COLUMNS)
-    out: dict[str, list[tuple[int, list[float], float]]] = {arm: [] for arm in view.arms}
-    for call in view.calls:
-        req = call.request
-        receipt = next((r for k, r in call.receipts if k == "execution" and r.get("executed_steps")), None)
-        if req is None or receipt is None or not call.actions:
-            continue
-        current = next((i for i in req.live if i.current), None)
-        start = int(receipt["executed_step_interval"][0])
-        for a, arm in enumerate(view.arms):
-            pose = _pose(current.state if current else None, prefixes[arm])
-            if pose is None:
-                continue
-            for i, row in enumerate(call.actions[: int(receipt["executed_steps"])]):
-                seg = row[a * width:(a + 1) * width]
-                pose = [float(v) for v in accumulate_pose(pose, seg[:6])]
-                out[arm].append((start + i + 1, pose, float(seg[6])))
-    return out
 
 
 def export_rerun(run_dir: str | os.PathLike[str], key: str, out: str | os.PathLike[str] | None = None) -> Path:
