@@ -16,6 +16,7 @@ from roboicl_bimanual.embodiment import BimanualEmbodiment, UnknownTaskError  # 
 from roboicl_bimanual.plugin import make_bimanual  # noqa: E402
 from roboicl_bimanual.rollout import run_expert  # noqa: E402
 from roboicl_bimanual.tasks import TASKS, TASKS_BY_NAME  # noqa: E402
+from roboicl_core import plugins  # noqa: E402
 from roboicl_core.contracts import Embodiment  # noqa: E402
 from roboicl_core.execution import Executor  # noqa: E402
 from roboicl_core.types import TASK_CATEGORIES, ActionChunk  # noqa: E402
@@ -131,7 +132,7 @@ def test_unknown_task_and_option_name_the_fix(emb):
     with pytest.raises(UnknownTaskError, match="pick_by_language"):
         emb.reset(TASKS_BY_NAME["pick_by_language"].__class__(**{**PICK.__dict__, "name": "nope"}), 0, 0)
     with pytest.raises(ValueError, match="Known options: render"):
-        make_bimanual(colour="red")
+        plugins.registry().get("embodiment", "bimanual")(colour="red")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -237,8 +238,9 @@ def test_expert_reaches_the_final_stage_on_most_layouts(emb, task):
 def test_a_recovery_sequence_is_passed_over_unless_a_retry_needs_it():
     from types import SimpleNamespace
 
-    from roboicl_bimanual.expert import ScriptedExpert, Waypoint
+    from roboicl_bimanual.expert import ScriptedExpert
     from roboicl_bimanual.scripts import recovery
+    from roboicl_bimanual.waypoints import Waypoint
 
     state = {"held": True}
     world = SimpleNamespace(ee_pose=lambda arm: np.zeros(7))

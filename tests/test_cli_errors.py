@@ -31,7 +31,7 @@ CASES = [
     ("seed=-1", "seed=-1 is not valid"),
     ("model=nope", "use one of: litellm, replay, scripted"),
     ("embodiment=nope", "use one of: bimanual, franka"),
-    ("task=nope", "not a known task option"),
+    ("task=nope", "unknown task 'nope' for embodiment 'franka'; known tasks: door, lift"),
     ("task=build_tower", "belongs to embodiment 'bimanual'"),
     ("memory=nope", "not a known memory option"),
     ("gate=nope", "not a known gate option"),

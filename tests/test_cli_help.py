@@ -124,7 +124,7 @@ def _error(line: str) -> str:
 
 
 DID_YOU_MEAN = [
-    ("task=lifft", "did you mean task=lift?"),  # a misspelt task (Hydra's task group)
+    ("task=lifft", "did you mean task=lift?"),  # a misspelt task (the registry)
     ("tasks=[lifft,stack]", "did you mean lift?"),  # a misspelt task in a suite (the registry)
     ("model.nois_m=0.01", "did you mean model.noise_m?"),  # a misspelt option of the selected plugin
     ("+model.nois_m=0.01", "did you mean model.noise_m?"),  # the same added with + (the factory's signature)
@@ -141,7 +141,7 @@ def test_a_misspelt_name_is_answered_with_the_closest_one(line, suggestion):
 
 def test_an_unknown_task_lists_only_the_selected_embodiments_tasks():
     error = _error("task=lifft")
-    listed = error.split("use one of: ")[1].rstrip(".").split(", ")
+    listed = error.split("known tasks: ")[1].rstrip(".").split(", ")
     assert listed == _tasks("franka")
 
 

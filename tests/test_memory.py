@@ -2,6 +2,7 @@ import json
 
 import pytest
 
+from roboicl_core import plugins
 from roboicl_core.contracts import MemorySelector
 from roboicl_core.grammar import UserMessage
 from roboicl_core.memory import (
@@ -146,8 +147,8 @@ def test_selectors_registry_and_protocol():
         assert isinstance(sel, MemorySelector) and sel.name == name
     assert SELECTORS["anchored"]().max_shown(25) == 25
     assert SELECTORS["full"]().max_shown(25) is None
-    with pytest.raises(TypeError, match=r"takes only the options gap_chunks=None, got \['slots'\]"):
-        SELECTORS["anchored"](slots=3)
+    with pytest.raises(ValueError, match=r"memory=anchored takes no option slots\. Known options: gap_chunks=None"):
+        plugins.registry().get("memory", "anchored")(slots=3)
 
 
 def test_zero_length_interactions_are_never_committed():

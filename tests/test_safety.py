@@ -187,7 +187,7 @@ def test_continuity_guard_refuses_a_target_far_from_the_robot(robot):
 class TwoCallModel:
     """First a chunk that leaves the safety box, then holding still; records what it sees."""
 
-    name = "two_calls"
+    name = label = "two_calls"
     privileged = False
 
     def __init__(self):
@@ -318,7 +318,7 @@ def provider_cfg(third_party, tmp_path):
     (("shots=1", "blocks_per_demo=20", "memory_slots=12"), "image"),
     (("horizon=60",), "above the act tool's limit of 50"),
     (("task=lift",), "task 'lift' belongs to embodiment 'franka', not 'toy_arm'"),
-    (("+task.name=nope", "+task.embodiment=toy_arm"), "unknown task 'nope' for embodiment 'toy_arm'; "
+    (("task=nope",), "unknown task 'nope' for embodiment 'toy_arm'; "
                                                       "known tasks: reach"),
     (("memory=nope",), "Could not find 'memory/nope'"),
 ])

@@ -3,7 +3,6 @@
 defaults:
   - _self_              # first, so group presets (context, experiment) override the knobs below
   - embodiment: franka
-  - task: null          # null: the embodiment's default task (embodiment.default_task)
   - model: scripted     # offline privileged expert; `model=litellm model.name=...` for a real VLM
   - memory: anchored
   - gate: none
@@ -14,6 +13,8 @@ defaults:
   - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any
 
 command: run            # run | record | export  (set by `python -m roboicl_core record ...`)
+
+task: null              # one task the embodiment registered (task=lift); null: its default (embodiment.default_task)
 
 tasks: null             # several tasks in one suite: tasks=all or tasks=[lift,stack] (overrides task)
 shots: 0                # K demonstrations in the TRAIN context

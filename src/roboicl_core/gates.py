@@ -11,8 +11,5 @@ class NoGate:
 
     name = "none"
 
-    def __init__(self, **_: object) -> None:
-        pass
-
     def judge(self, context: GateContext) -> GateJudgment:
         return GateJudgment(approve=False, probability=0.0, reason="gate=none always replans")

@@ -22,12 +22,9 @@ chunks), and the instructions then say which notes are left out (``gap_listing``
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Sequence
-from typing import Any
 
 from .contracts import ImageBounded, ImageBudgeted, MemorySelection, MemorySelector
-from .options import unknown_options
 from .types import Interaction
 
 
@@ -266,25 +263,9 @@ class NoMemorySelector(GapListing):
         return 1
 
 
-def _factory(cls: type[MemorySelector]) -> Callable[..., MemorySelector]:
-    """``cls`` as a registered factory: its options are its constructor's (``options.check_options``)."""
-
-    def make(**options: Any) -> MemorySelector:
-        unknown, listed = unknown_options(cls, options)
-        if unknown:
-            what = f"takes only the options {listed}" if listed != "none" else "takes no options"
-            raise TypeError(f"memory selector {cls.name!r} {what}, got {unknown}; remove them from "
-                            f"roboicl_conf/memory/{cls.name}.yaml or the command line.")
-        return cls(**options)
-
-    make.__name__ = f"make_{cls.name}"
-    make.__doc__ = cls.__doc__
-    make.__signature__ = inspect.signature(cls)  # type: ignore[attr-defined]
-    return make
-
-
+#: The built-in selectors by name; each class is its own factory (its constructor's parameters are its options).
 SELECTORS: dict[str, Callable[..., MemorySelector]] = {
-    cls.name: _factory(cls)
+    cls.name: cls
     for cls in (AnchoredSelector, AnchoredAppendSelector, FirstRecentSelector, FullSelector, NoMemorySelector)
 }
 

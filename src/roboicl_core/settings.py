@@ -17,7 +17,7 @@ from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
 from .episode import EpisodeSettings
 from .horizon import resolve_horizon
-from .options import OptionError, check_options, task_named
+from .options import OptionError, conform, task_named
 from .plugins import Registry
 from .types import WINDOW_METHODS, TaskSpec
 
@@ -172,17 +172,20 @@ def _tasks(cfg: Mapping[str, Any], registry: Registry, emb_name: str, default_ta
         return tuple(sorted(registry.tasks_for(emb_name), key=lambda t: t.name))
     if not task_names or not all(task_names):
         raise ConfigError(f"no task selected for {emb_name!r}; pass task=<name>.")
-    return tuple(task_named(registry, emb_name, cast(str, n)) for n in task_names)  # all() rejected a missing name
+    single = tasks_knob is None
+    return tuple(task_named(registry, emb_name, cast(str, n), single) for n in task_names)  # all() rejected a missing name
 
 
 def _checked(registry: Registry, kind: str, name: str, options: Mapping[str, Any], group: str | None = None,
-             given: tuple[str, ...] = ()) -> None:
-    """The plugin exists and its factory takes these options (``given``: those the core passes itself)."""
+             given: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The plugin exists and its factory takes these options, of its declared types (``given``: those the
+    core passes itself); returns them as the factory takes them (``options.conform``)."""
     factory = registry.get(kind, name)
     try:
-        check_options(group or kind, name, factory, {**options, **dict.fromkeys(given)})
+        values = conform(group or kind, name, factory, {**options, **dict.fromkeys(given)})
     except OptionError as exc:
         raise ConfigError(str(exc)) from None
+    return {k: v for k, v in values.items() if k not in given}
 
 
 def _plugin_choices(cfg: Mapping[str, Any], registry: Registry) -> dict[str, Any]:
@@ -193,16 +196,16 @@ def _plugin_choices(cfg: Mapping[str, Any], registry: Registry) -> dict[str, Any
     for key, value in rate_limits.items():
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise ConfigError(f"model.{key}={value!r} is not valid; use null (no limit) or an integer >= 1.")
-    _checked(registry, "model", model_name or "?", model_opts)
+    model_opts = _checked(registry, "model", model_name or "?", model_opts)
     memory_name, memory_opts = _options(cfg.get("memory"))
-    _checked(registry, "memory", memory_name or "?", memory_opts)
+    memory_opts = _checked(registry, "memory", memory_name or "?", memory_opts)
     gate_name, gate_opts = _options(cfg.get("gate"))
-    _checked(registry, "gate", gate_name or "none", gate_opts)
+    gate_opts = _checked(registry, "gate", gate_name or "none", gate_opts)
     demos_name, demos_opts = _options(cfg.get("demos"))
     demos_name = demos_name or "store"
     if demos_name != "store":
-        _checked(registry, "demo_source", demos_name, demos_opts, group="demos",
-                 given=("spec", "task", "embodiment", "count"))
+        demos_opts = _checked(registry, "demo_source", demos_name, demos_opts, group="demos",
+                              given=("spec", "task", "embodiment", "count"))
         if demos_opts.get("path") in (None, "", "???"):
             raise ConfigError(f"demos={demos_name} needs demos.path=<the dataset>; or use demos=store.")
     return {"model": model_name, "model_options": model_opts, "rate_limits": rate_limits, "memory": memory_name,
@@ -363,7 +366,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
     registry.get("embodiment", emb_name)
     tasks = _tasks(cfg, registry, emb_name, emb_opts.pop("default_task", None))
-    _checked(registry, "embodiment", emb_name, emb_opts)
+    emb_opts = _checked(registry, "embodiment", emb_name, emb_opts)
     chosen = _plugin_choices(cfg, registry)
 
     shots = _int(cfg, "shots", 0)

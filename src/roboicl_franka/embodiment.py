@@ -120,13 +120,7 @@ class FrankaEmbodiment:
         ik_iterations: int = 20,
         settle_steps: int = SETTLE_STEPS,
         parallel_views: bool | None = None,
-        **unknown: Any,
     ) -> None:
-        if unknown:
-            raise ValueError(
-                f"unknown embodiment.franka option(s) {sorted(unknown)}; known options: width, height, "
-                "kp, damping_ratio, ik_iterations, settle_steps, parallel_views"
-            )
         if parallel_views not in (None, True, False):
             raise ValueError(f"embodiment.parallel_views={parallel_views!r} is not valid; use true, false or null "
                              "(null: on when the episode has two cores to itself)")

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 from roboicl_core.contracts import GateContext
-from roboicl_core.options import option_names
 from roboicl_core.types import GateJudgment
 
 from .facts import arm_facts
@@ -72,13 +71,7 @@ class JevGate:
         temperature: float = 0.15,
         min_remaining_rows: int | None = None,
         gripper_change: str = "replan",
-        **unknown: object,
     ) -> None:
-        if unknown:
-            raise GateConfigError(
-                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev; known: "
-                f"{option_names(type(self))}."
-            )
         self.threshold = check_threshold(threshold)
         self.max_position_error_m = _positive("max_position_error_m", max_position_error_m)
         self.max_orientation_error_rad = _positive("max_orientation_error_rad", max_orientation_error_rad)

@@ -16,6 +16,7 @@ from roboicl_example_plugin.tasks import MIN_CUBE_PAD_DISTANCE_M, PLACE_CUBE, ma
 from roboicl_core.contracts import Embodiment, Expert
 from roboicl_core.demo_store import record_demonstration
 from roboicl_core.horizon import horizon_for
+from roboicl_core.options import OptionError, conform
 from roboicl_core.settings import auto_blocks
 from roboicl_core.types import TaskSpec
 
@@ -41,8 +42,11 @@ def test_hooks_register_the_robot_and_its_task():
 
 
 def test_unknown_option_names_the_known_ones():
-    with pytest.raises(ValueError, match="unknown example_arm embodiment option.*colour.*Known options: width"):
-        arm_plugin.make_example_arm(colour="red")
+    # The core checks a factory's options against its signature, by name and by type.
+    with pytest.raises(OptionError, match="example_arm takes no option colour.*Known options: width=640"):
+        conform("embodiment", "example_arm", arm_plugin.make_example_arm, {"colour": "red"})
+    with pytest.raises(OptionError, match="embodiment.width='wide' is not valid"):
+        conform("embodiment", "example_arm", arm_plugin.make_example_arm, {"width": "wide"})
     with pytest.raises(ValueError, match="embodiment.width"):
         arm_plugin.make_example_arm(width=0)
 

@@ -124,7 +124,7 @@ class ExampleArm:
     def __init__(self, width: int = 640, height: int = 480, render: bool = True,
                  ik_iterations: int = IK_ITERATIONS) -> None:
         for key, value, low in (("width", width, 16), ("height", height, 16), ("ik_iterations", ik_iterations, 1)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            if value < low:  # the core checked the type against this signature
                 raise ValueError(f"embodiment.{key}={value!r} is not valid; use an integer >= {low}.")
         self.spec = example_arm_spec(width, height)
         self._width, self._height = width, height

@@ -9,33 +9,14 @@ by the ``example`` plugin's ``roboicl_config_searchpath`` hook, which serves the
 
 from __future__ import annotations
 
-from typing import Any
-
 from roboicl_core import hookimpl
+from roboicl_core.options import lazy
 
 from .tasks import EMBODIMENT, TASKS
 
-#: Options ``conf/embodiment/example_arm.yaml`` (or ``embodiment.<key>=...``) may set.
-OPTIONS = {
-    "width": "camera image width in pixels (default 640)",
-    "height": "camera image height in pixels (default 480)",
-    "render": "render camera images at decision points (false: state-only observations)",
-    "ik_iterations": "damped-least-squares iterations per control step (default 3)",
-}
-
-
-def make_example_arm(**config: Any) -> Any:
-    """``embodiment=example_arm``: build an ``ExampleArm`` (mujoco is imported here)."""
-    unknown = sorted(set(config) - set(OPTIONS))
-    if unknown:
-        known = ", ".join(f"{k} ({v})" for k, v in OPTIONS.items())
-        raise ValueError(
-            f"unknown {EMBODIMENT} embodiment option(s) {', '.join(unknown)}; remove them from "
-            f"conf/embodiment/{EMBODIMENT}.yaml or the command line. Known options: {known}"
-        )
-    from .arm import ExampleArm
-
-    return ExampleArm(**config)
+#: ``embodiment=example_arm``: an ``ExampleArm`` (mujoco is imported on the first build). Its options
+#: are its constructor's parameters, checked by name and type by the core (``embodiment.width=320``).
+make_example_arm = lazy("roboicl_example_plugin.arm:ExampleArm")
 
 
 @hookimpl

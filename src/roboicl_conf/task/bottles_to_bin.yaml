@@ -1,2 +1,0 @@
-name: bottles_to_bin
-embodiment: bimanual

@@ -1,2 +1,0 @@
-name: build_tower
-embodiment: bimanual

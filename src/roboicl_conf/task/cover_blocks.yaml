@@ -1,2 +1,0 @@
-name: cover_blocks
-embodiment: bimanual

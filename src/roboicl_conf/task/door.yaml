@@ -1,2 +1,0 @@
-name: door
-embodiment: franka

@@ -1,2 +1,0 @@
-name: handover_to_bin
-embodiment: bimanual

@@ -1,2 +1,0 @@
-name: insert_peg
-embodiment: bimanual

@@ -1,2 +1,0 @@
-name: lift
-embodiment: franka

@@ -1,2 +1,0 @@
-name: nut_assembly_square
-embodiment: franka

@@ -1,2 +1,0 @@
-name: pick_by_language
-embodiment: bimanual

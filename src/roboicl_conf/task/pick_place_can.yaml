@@ -1,2 +1,0 @@
-name: pick_place_can
-embodiment: franka

@@ -1,2 +1,0 @@
-name: stack
-embodiment: franka

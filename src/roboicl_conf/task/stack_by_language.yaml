@@ -1,2 +1,0 @@
-name: stack_by_language
-embodiment: bimanual

@@ -1,2 +1,0 @@
-name: swap_blocks
-embodiment: bimanual
