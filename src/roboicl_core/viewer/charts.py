@@ -16,6 +16,9 @@ from dataclasses import dataclass
 from .plots import AXIS_COLORS, PALETTE, Series, call_bars, line_chart
 from .read import CallView, EpisodeView, commanded_poses, measured
 
+#: The measured series' colour; the commanded one is drawn over it, dashed, in the axis colour.
+MEASURED = "#9aa3ad"
+
 
 @dataclass
 class ArmCharts:
@@ -45,23 +48,23 @@ def arm_charts(view: EpisodeView) -> list[ArmCharts]:
         if m:
             for i, axis in enumerate("xyz"):
                 pose.append(line_chart(f"{axis} (m)", [
-                    Series("commanded", [(s, p[i]) for s, p, _ in c], AXIS_COLORS[i], "dashed"),
-                    Series("measured", [(s.step, s.pose[i]) for s in m if s.pose], "#1d232b")],
+                    Series("measured", [(s.step, s.pose[i]) for s in m if s.pose], MEASURED),
+                    Series("commanded", [(s, p[i]) for s, p, _ in c], AXIS_COLORS[i], "dashed")],
                     chart_id=f"ee-{axis}-{slug}"))
             q0 = m[0].pose[3:7] if m[0].pose else [1.0, 0.0, 0.0, 0.0]
             pose.append(line_chart("rotation from the start (deg)", [
-                Series("commanded", [(s, _angle_deg(p[3:7], q0)) for s, p, _ in c], "#6b4fa0", "dashed"),
-                Series("measured", [(s.step, _angle_deg(s.pose[3:7], q0)) for s in m if s.pose], "#1d232b")],
+                Series("measured", [(s.step, _angle_deg(s.pose[3:7], q0)) for s in m if s.pose], MEASURED),
+                Series("commanded", [(s, _angle_deg(p[3:7], q0)) for s, p, _ in c], "#6b4fa0", "dashed")],
                 chart_id=f"ee-rot-{slug}"))
             pose.append(line_chart("path, top view (x–y, m)", [
-                Series("commanded", [(p[0], p[1]) for _, p, _ in c], "#d1495b", "dashed"),
-                Series("measured", [(s.pose[0], s.pose[1]) for s in m if s.pose], "#1d232b")],
+                Series("measured", [(s.pose[0], s.pose[1]) for s in m if s.pose], MEASURED),
+                Series("commanded", [(p[0], p[1]) for _, p, _ in c], "#d1495b", "dashed")],
                 chart_id=f"ee-path-{slug}", xlabel="x", equal=True))
         grip_m = [(s.step, s.gripper) for s in meas.get(arm, []) if s.gripper is not None]
         if c or grip_m:
             pose.append(line_chart("gripper", [
-                Series("target", [(s, g) for s, _, g in c], "#6b4fa0", "dashed"),
-                Series("measured", grip_m, "#1d232b")], chart_id=f"gripper-{slug}"))
+                Series("measured", grip_m, MEASURED),
+                Series("target", [(s, g) for s, _, g in c], "#6b4fa0", "dashed")], chart_id=f"gripper-{slug}"))
         track = [(float(r["executed_step_interval"][1]), 1000 * float(t[arm].get("position_error_m", 0)),
                   math.degrees(float(t[arm].get("orientation_error_rad", 0))))
                  for call in view.calls for k, r in call.receipts
@@ -71,7 +74,7 @@ def arm_charts(view: EpisodeView) -> list[ArmCharts]:
             pose.append(line_chart("tracking error at chunk end", [
                 Series("position mm", [(s, mm) for s, mm, _ in track], "#3572b0", "dots"),
                 Series("orientation deg", [(s, deg) for s, _, deg in track], "#e08e0b", "dots")],
-                chart_id=f"tracking-{slug}"))
+                chart_id=f"tracking-{slug}", from_zero=True))
         joints = [s for s in meas.get(arm, []) if s.joints]
         chart = None
         if joints:
@@ -124,7 +127,7 @@ def call_timelines(view: EpisodeView) -> list[str]:
             running += v
             cumulative.append((float(i), running))
         out.append(line_chart("cost, cumulative (USD)", [Series("cumulative", cumulative, "#c0392b")],
-                              chart_id="calls-cost", w=540, h=150, xlabel="call"))
+                              chart_id="calls-cost", w=540, h=150, xlabel="call", from_zero=True))
     else:
         out.append('<div class="chart-note" id="calls-cost">cost: the model reported none (cost_usd is null in '
                    'every reply; the scripted model and unpriced providers have no price)</div>')

@@ -38,8 +38,8 @@ class _Pair:
     rows: list[tuple[str, str, str, bool]]
     """(metric, A, B, differs)."""
     charts: list[Markup]
-    links: list[tuple[str | None, str | None]]
-    """Per run: (episode page, video), relative to the compare page."""
+    links: list[tuple[str | None, str | None, str | None]]
+    """Per run: (episode page, video, its poster image), relative to the compare page."""
 
 
 def _fmt(v: Any) -> str:
@@ -101,10 +101,10 @@ def _pair_charts(views: Sequence[EpisodeView | None], names: Sequence[str], slug
     charts.append(line_chart("path, top view (x–y, m)", series(path), chart_id=f"cmp-path-{slug}", xlabel="x",
                              equal=True, w=300))
     charts.append(line_chart("tokens in, cumulative", series(lambda v: _cumulative(v, "input_tokens")),
-                             chart_id=f"cmp-tokens-{slug}", xlabel="call", w=360))
+                             chart_id=f"cmp-tokens-{slug}", xlabel="call", w=360, from_zero=True))
     if any(v is not None and _cumulative(v, "cost_usd") for v in views):
         charts.append(line_chart("cost, cumulative (USD)", series(lambda v: _cumulative(v, "cost_usd")),
-                                 chart_id=f"cmp-cost-{slug}", xlabel="call", w=360))
+                                 chart_id=f"cmp-cost-{slug}", xlabel="call", w=360, from_zero=True))
     return [Markup(c) for c in charts]
 
 
@@ -146,13 +146,17 @@ def compare_html(run_a: Path, run_b: Path, out: Path) -> str:
         for label, key in EPISODE_METRICS:
             a, b = (_fmt(r.get(key)) if r is not None else "–" for r in found)
             metric_rows.append((label, a, b, a != b))
-        links: list[tuple[str | None, str | None]] = []
-        for v in views:
+        links: list[tuple[str | None, str | None, str | None]] = []
+        for run, v in zip(runs, views):
             if v is None:
-                links.append((None, None))
+                links.append((None, None, None))
                 continue
             page = os.path.relpath((v.dir / "viewer.html").resolve(), here)
-            links.append((page, os.path.relpath((v.dir / "video.mp4").resolve(), here) if v.has_video else None))
+            first = next((c.request.live[0].sha256 for c in v.calls if c.request is not None and c.request.live
+                          and c.request.live[0].kind == "obs"), None)
+            poster = os.path.relpath((run / "blobs" / f"{first}.jpg").resolve(), here) if first else None
+            links.append((page, os.path.relpath((v.dir / "video.mp4").resolve(), here) if v.has_video else None,
+                          poster))
         task, layout, seed = pk
         pairs.append(_Pair(f"{task} · layout {layout} · seed {seed}", metric_rows,
                            _pair_charts(views, names, f"e{n}"), links))

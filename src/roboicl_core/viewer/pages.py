@@ -350,7 +350,7 @@ def episode_html(view: EpisodeView, run_title: str) -> str:
         call_rows=[_call_row(c, f) for c, f in zip(view.calls, filters)],
         frames=len(frames), groups=groups, any_gated=any(f.gated for f in filters), arms=view.arms,
         arm_charts=[(a.arm, [Markup(p) for p in a.pose], Markup(a.joints) if a.joints else None)
-                    for a in arm_charts(view)],
+                    for a in arm_charts(view) if a.pose or a.joints],
         timelines=[Markup(t) for t in call_timelines(view)],
         score_strip=Markup(score_strip(view, row.get("step_limit"))),
         instructions=first_request.instructions if first_request is not None else "",

@@ -160,7 +160,7 @@ def score_strip(view: EpisodeView, step_limit: int | None) -> str:
 # --------------------------------------------------------------------------------------------------
 
 #: Colours for series that are not x/y/z (joints, runs, sweep series), distinguishable side by side.
-PALETTE = ("#3572b0", "#d1495b", "#3b9b5a", "#e08e0b", "#6b4fa0", "#1b998b", "#8c564b", "#c2185b")
+PALETTE = ("#3572b0", "#d1495b", "#3b9b5a", "#e08e0b", "#6b4fa0", "#1d232b", "#8c564b", "#17becf")
 
 
 @dataclass
@@ -177,7 +177,11 @@ def _tick(v: float) -> str:
     """A tick label: three significant digits, and 0 for what rounds to it against the axis."""
     if abs(v) >= 1e4:
         return f"{v / 1e6:.3g}M" if abs(v) >= 1e6 else f"{v / 1e3:.3g}k"
-    return "0" if abs(v) < 1e-9 else f"{v:.3g}"
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    if abs(v) < 1e-9:
+        return "0"
+    return f"{v:.1e}" if abs(v) < 0.01 else f"{v:.3g}"
 
 
 def _ticks(lo: float, hi: float) -> list[float]:
@@ -212,15 +216,17 @@ def _frame(chart_id: str, title: str, w: int, h: int, box: tuple[float, float, f
 
 def line_chart(title: str, series: Sequence[Series], *, chart_id: str, w: int = 300, h: int = 160,
                xlabel: str = "step", ylim: tuple[float, float] | None = None,
-               xlim: tuple[float, float] | None = None, equal: bool = False) -> str:
+               xlim: tuple[float, float] | None = None, equal: bool = False, from_zero: bool = False) -> str:
     """A small chart of numeric series with a legend under the title; ``equal`` keeps x and y to one
-    scale (a top view of a path)."""
+    scale (a top view of a path); ``from_zero`` starts the y axis at 0 (a running total)."""
     left, right, top, bottom = 44, 8, 30, 22
     pw, ph = w - left - right, h - top - bottom
     xs = [p[0] for s in series for p in s.points]
     ys = [p[1] for s in series for p in s.points]
     x0, x1 = xlim or _span(xs, 0.0)
     y0, y1 = ylim or _span(ys)
+    if from_zero and ylim is None:
+        y0, y1 = 0.0, max(y1, 1e-9)
     if equal:  # widen the narrower axis so one metre is as long on both
         (x0, x1), (y0, y1) = _span(xs), _span(ys)
         per = max((x1 - x0) / pw, (y1 - y0) / ph)
@@ -239,8 +245,9 @@ def line_chart(title: str, series: Sequence[Series], *, chart_id: str, w: int = 
         tip = f"<title>{esc(s.name)}</title>"
         if s.style != "dots" and len(pts) > 1:
             dash = ' stroke-dasharray="4 3"' if s.style == "dashed" else ""
+            width = 1.6 if s.style == "dashed" else 2.4
             out.append(f'<polyline points="{" ".join(f"{a:.1f},{b:.1f}" for a, b in pts)}" fill="none" '
-                       f'stroke="{s.color}" stroke-width="1.5"{dash} class="series">{tip}</polyline>')
+                       f'stroke="{s.color}" stroke-width="{width}"{dash} class="series">{tip}</polyline>')
         if s.style == "dots" or len(pts) == 1 or (s.style == "solid" and len(pts) <= 60):
             out.extend(f'<circle cx="{a:.1f}" cy="{b:.1f}" r="2" fill="{s.color}">{tip}</circle>' for a, b in pts)
     out.append(f'<text x="{left}" y="11" class="ptitle">{esc(title)}</text>')

@@ -30,3 +30,6 @@ if(v.readyState>=1)go();else v.addEventListener('loadedmetadata',go,{once:true})
 if(b.closest('section.call'))v.scrollIntoView({block:'center'})});
 document.addEventListener('timeupdate',function(e){var v=e.target;if(v.id!=='video')return;var k=String(roboiclFrame(v));
 document.querySelectorAll('[data-frame][data-call]').forEach(function(c){c.classList.toggle('now-playing',c.dataset.frame===k)})},true);
+// Compare page: play a pair's two videos together from their start (one frame per decision point each).
+document.addEventListener('click',function(e){var b=e.target.closest('button.playboth');if(!b)return;
+b.closest('section').querySelectorAll('video').forEach(function(v){v.currentTime=0;v.play()})});
