@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -40,3 +41,42 @@ def _cycles(package: Path) -> set[tuple[str, ...]]:
 @pytest.mark.parametrize("package", PACKAGES)
 def test_no_import_circles(package):
     assert _cycles(REPO / package) == set()
+
+
+#: The per-kind registration hooks of the earlier API, replaced by ``roboicl_register(registrar)``.
+DEPRECATED_HOOKS = ("roboicl_register_embodiments", "roboicl_register_tasks", "roboicl_register_models",
+                    "roboicl_register_memory_selectors", "roboicl_register_gates", "roboicl_register_demo_sources")
+
+
+def _plugin_api() -> dict[str, object]:
+    from roboicl_core import contracts, hookspecs
+
+    api = {name: fn for name, fn in vars(hookspecs).items() if name.startswith("roboicl_")}
+    api.update({f"Registrar.{name}": fn for name, fn in vars(contracts.Registrar).items()
+                if callable(fn) and not name.startswith("_")})
+    return api
+
+
+def test_every_hook_and_registrar_method_is_annotated_without_any():
+    import inspect
+
+    api = _plugin_api()
+    assert {"roboicl_register", "Registrar.embodiment", "Registrar.task", "Registrar.demo_source"} <= set(api)
+    for name, fn in api.items():
+        annotations = inspect.get_annotations(fn)  # strings: the modules use postponed annotations
+        parameters = set(inspect.signature(fn).parameters) - {"self"}
+        assert parameters | {"return"} == set(annotations), f"{name} leaves a parameter or its return unannotated"
+        assert not [a for a in annotations.values() if re.search(r"\bAny\b", str(a))], f"{name} is typed with Any"
+    for kind in ("embodiment", "model", "memory", "gate", "demo_source"):  # each factory names what it builds
+        factory = inspect.get_annotations(api[f"Registrar.{kind}"])["factory"]
+        assert re.fullmatch(r"Callable\[\.\.\., (Embodiment|ModelBackend|MemorySelector|Gate|DemoSource)\]", factory)
+
+
+def test_no_deprecated_registration_hook_comes_back():
+    pattern = re.compile(r"\b(" + "|".join(DEPRECATED_HOOKS) + r")\b")
+    here = Path(__file__).resolve()
+    places = [p for top in ("src", "examples", "docs", "tests", "benchmarks") for p in (REPO / top).rglob("*")
+              if p.suffix in {".py", ".md", ".yaml", ".toml"} and p.resolve() != here]
+    found = [f"{p.relative_to(REPO)}:{m.group(0)}" for p in places for m in pattern.finditer(p.read_text())]
+    assert found == []
+    assert not set(DEPRECATED_HOOKS) & set(_plugin_api())

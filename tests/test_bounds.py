@@ -14,9 +14,9 @@ import re
 import numpy as np
 import pytest
 
-from roboicl_core.execution import parse_act
-from roboicl_core.requests import instructions_text
+from roboicl_core.instructions import instructions_text
 from roboicl_core.types import EmbodimentSpec, InvalidActionReceipt, Stage, TaskSpec
+from roboicl_core.validation import parse_act
 
 
 def _specs() -> list[EmbodimentSpec]:
@@ -122,7 +122,7 @@ def test_stated_horizon_steps_rate_and_image_layout_are_the_run_values(spec):
 
 
 def test_the_stated_note_limit_is_the_enforced_one():
-    from roboicl_core.requests import act_tool
+    from roboicl_core.instructions import act_tool
 
     spec = _specs()[0]
     text = instructions_text(spec, TASK, 5, step_limit=300, train=False, calibration=None)

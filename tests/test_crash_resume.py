@@ -227,9 +227,9 @@ def test_killed_suite_resumes_with_every_episode_exactly_once(tmp_path):
 
 
 def test_auto_blocks_fit_a_short_demonstration_and_explicit_blocks_do_not(toy_settings, caplog):
-    from roboicl_core.demos import WindowSelectionError
     from roboicl_core.evaluate import build_train
     from roboicl_core.horizon import resolve_horizon
+    from roboicl_core.windows import WindowSelectionError
 
     auto = toy_settings(layouts=LAYOUTS[:1], shots=1, horizon=2)  # the toy demo is 8 frames: 3 windows
     task = auto.tasks[0]

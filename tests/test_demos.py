@@ -4,22 +4,19 @@ import json
 import numpy as np
 import pytest
 
-from roboicl_core.demos import (
-    TrainBlock,
-    TrainObservation,
+from roboicl_core.demos import TrainBlock, TrainObservation, build_train_bundle, train_call_id
+from roboicl_core.geometry import accumulate_pose
+from roboicl_core.images import ImageCache, decode_jpeg
+from roboicl_core.types import TrajectoryGap
+from roboicl_core.windows import (
     WindowSelectionError,
-    build_train_bundle,
     gripper_events,
     select_windows,
     select_windows_gripper_events,
     select_windows_terminal_fallback,
-    train_call_id,
     uniform_targets,
     valid_starts,
 )
-from roboicl_core.geometry import accumulate_pose
-from roboicl_core.images import ImageCache, decode_jpeg
-from roboicl_core.types import TrajectoryGap
 from tests.support import icl_helpers as h
 
 

@@ -11,12 +11,10 @@ from roboicl_core.execution import (
     ExecutionResult,
     Executor,
     _joint_delta,
-    command_json,
-    ledger_sha256,
-    parse_act,
     tracking_residual,
 )
 from roboicl_core.geometry import accumulate_pose, quat_from_rotvec
+from roboicl_core.grammar import command_json, ledger_sha256
 from roboicl_core.types import (
     ActionChunk,
     ArmCommand,
@@ -27,6 +25,7 @@ from roboicl_core.types import (
     Observation,
     RobotState,
 )
+from roboicl_core.validation import parse_act
 from tests.support.toy_arm import JOINTS, REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 H = 5
@@ -525,7 +524,7 @@ def test_veto_rejects_with_zero_steps(arm):
     seen = {}
 
     def veto(c, context):
-        seen.update(context)
+        seen["context"] = context
         return "the gripper would hit the fixture"
 
     obs = arm.observe(False)
@@ -536,7 +535,8 @@ def test_veto_rejects_with_zero_steps(arm):
         {"type": "action_vetoed", "rejected_action_executed": False,
          "reason": "the gripper would hit the fixture"}
     ]
-    assert seen["step"] == 0 and seen["spec"] is arm.spec and seen["state"] is obs.state
+    context = seen["context"]
+    assert context.step == 0 and context.spec is arm.spec and context.state is obs.state
     ok = Executor(arm, arm.spec, H, before_act=lambda c, ctx: None).execute(chunk(moving_rows()), obs)
     assert ok.receipt.executed_steps == H
 

@@ -15,8 +15,9 @@ from roboicl_core import plugins
 from roboicl_core.contracts import Gate, GateContext
 from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.gates import NoGate
+from roboicl_core.instructions import act_tool
 from roboicl_core.memory import SELECTORS
-from roboicl_core.requests import act_tool, message_bytes
+from roboicl_core.requests import message_bytes
 from roboicl_core.types import (
     ArmState,
     GateJudgment,
@@ -158,7 +159,7 @@ def test_a_controller_event_always_forces_a_replan():
         model = ListModel([plan(dx=0.01), plan(dx=0.0)])
         gate = ScriptGate([True])  # would approve anything
         result = run(arm, model, gate, step_limit=2 * H)
-        first_plan = [c for c in gate.contexts if c.extra["plan_start_step"] == 0]
+        first_plan = [c for c in gate.contexts if c.plan_start_step == 0]
         assert first_plan == [], "the gate must not be asked after a segment with a controller event"
         receipt = last_receipt(model.requests[1])
         assert receipt["controller_events"][0]["type"] == "action_rejected_workspace"
@@ -176,7 +177,7 @@ def test_an_event_inside_a_reused_segment_ends_reuse_with_plan_row_indices():
         gate = ScriptGate([True])
         run(arm, model, gate, step_limit=3 * H)
         # asked once about the first plan (after its clean segment), never after the event
-        assert [c.step for c in gate.contexts if c.extra["plan_start_step"] == 0] == [H]
+        assert [c.step for c in gate.contexts if c.plan_start_step == 0] == [H]
         receipt = last_receipt(model.requests[1])
         event = receipt["controller_events"][0]
         assert event["type"] == "action_rejected_workspace"
@@ -285,7 +286,8 @@ def ctx(pos_err=0.002, rot_err=0.01, events=(), remaining=P - H, grip_now=1.0, g
     track = {a: {"position_error_m": pos_err, "orientation_error_rad": rot_err} for a in ("left", "right")}
     return GateContext(state=state, latest_tracking=track, controller_events=list(events), execution_note="reach",
                        remaining_rows=rows, segment_length=H, executed_rows=done, step=H, step_limit=300,
-                       extra={"arm_names": ("left", "right"), "segment_index": 1})
+                       arm_names=("left", "right"), plan_rows=P, segment_index=1, reused_steps=0, plan_start_step=0,
+                       max_translation_m=0.03, max_rotation_rad=0.15)
 
 
 @pytest.fixture(scope="module")

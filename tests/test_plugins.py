@@ -26,7 +26,7 @@ def test_builtins_are_registered_through_the_entry_point_group():
 
 def test_every_hookspec_has_a_one_line_docstring():
     specs = [getattr(hookspecs, n) for n in dir(hookspecs) if n.startswith("roboicl_")]
-    assert len(specs) >= 10
+    assert len(specs) >= 7  # register, config_searchpath, before_act and the four observers
     for spec in specs:
         doc = (spec.__doc__ or "").strip()
         assert doc and "\n" not in doc, spec.__name__
@@ -89,17 +89,14 @@ def test_plugins_command_lists_plugins():
     assert "0.1.0" in out.stdout
 
 
-def test_hook_contexts_are_frozen_and_dict_reads_warn_for_one_release():
+def test_hook_contexts_are_frozen_and_read_only_by_attribute():
     import dataclasses
 
     from roboicl_core.contracts import EpisodeContext
 
     ctx = EpisodeContext(task="lift", layout=2, seed=0, run_dir="/r", key="lift-layout2-k0-seed0")
-    with pytest.warns(DeprecationWarning, match=r"context.layout"):
-        assert ctx["layout"] == 2
-    assert ctx.get("run_dir") == "/r" and ctx.get("nope", 7) == 7
-    with pytest.raises(KeyError):
-        ctx["nope"]
+    assert ctx.layout == 2
+    assert not any(hasattr(ctx, face) for face in ("__getitem__", "get", "keys"))
     with pytest.raises(dataclasses.FrozenInstanceError):
         ctx.layout = 3
 
@@ -131,48 +128,47 @@ def test_the_first_plugin_that_vetoes_decides(third_party):
     assert calls[-1] == "vetoes"  # pluggy calls later registrations first; the veto stops the chain
 
 
-def test_the_registrar_names_each_kind_and_the_earlier_hooks_still_work_with_a_warning():
+def test_the_registrar_takes_a_name_and_a_factory_and_each_plugin_gets_its_own_entries():
+    from functools import partial
+
     import pluggy
 
     from roboicl_core import hookimpl, hookspecs
-    from roboicl_core.plugins import Registrar, Registry, fill_registry
+    from roboicl_core.contracts import Registrar
+    from roboicl_core.plugins import Registry, fill_registry
     from roboicl_core.types import TaskSpec
 
     class Selector:
         name = "carried"
 
     registry = Registry()
-    registrar = Registrar(registry, "mine")
-    registrar.memory(Selector)  # the object carries its name
+    registrar = Registrar(partial(registry.add, plugin="mine"))
     registrar.gate("named", object)
-    with pytest.raises(TypeError, match=r"has no \.name; give it one, or register it as registrar\.model"):
-        registrar.model(object())
-    assert registry.names("memory") == ["carried"] and registry.get("gate", "named") is object
+    with pytest.raises(TypeError, match=r"registrar\.memory\(name, factory\): the name must be a non-empty str"):
+        registrar.memory(Selector, Selector)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"the factory must be callable"):
+        registrar.model("m", object())  # type: ignore[arg-type]
+    assert registry.names("memory") == [] and registry.entries["gate"]["named"].obj is object
 
-    class OldStyle:
-        @hookimpl
-        def roboicl_register_memory_selectors(self, register):
-            register("old", Selector)
-
-        @hookimpl
-        def roboicl_register_tasks(self, register):
-            register(TaskSpec(name="t", embodiment="e", category="Open", instruction="do it", description="",
-                              stages=(), step_limit=10))
-
-    class NewStyle:
+    class First:
         @hookimpl
         def roboicl_register(self, registrar):
-            registrar.memory(Selector)
+            registrar.memory("first", Selector)
+            registrar.task(TaskSpec(name="t", embodiment="e", category="Open", instruction="do it", description="",
+                                    stages=(), step_limit=10))
+
+    class Second:
+        @hookimpl
+        def roboicl_register(self, registrar):
+            registrar.memory("second", Selector)
 
     pm = pluggy.PluginManager("roboicl")
     pm.add_hookspecs(hookspecs)
-    with pytest.warns(DeprecationWarning) as warned:
-        pm.register(OldStyle(), name="old")
-    assert sorted(str(w.message).split(";")[0] for w in warned) == [
-        "roboicl_register_memory_selectors(register) is deprecated", "roboicl_register_tasks(register) is deprecated"]
-    pm.register(NewStyle(), name="new")
+    pm.register(First(), name="one")
+    pm.register(Second(), name="two")
     both = Registry()
     fill_registry(pm, both)
-    assert both.get("memory", "old") is Selector and both.get("memory", "carried") is Selector
+    assert both.entries["memory"]["first"].obj is Selector and both.entries["memory"]["second"].obj is Selector
     assert both.task("e", "t").step_limit == 10
-    assert {r.plugin for r in both.entries["memory"].values()} == {"old", "new"}
+    assert {n: r.plugin for n, r in both.entries["memory"].items()} == {"first": "one", "second": "two"}
+    assert both.entries["task"]["e/t"].plugin == "one"

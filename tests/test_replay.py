@@ -136,7 +136,7 @@ def test_bad_config_fails_at_construction(kw, needle):
 
 def test_replay_registers_under_its_name():
     got = {}
-    roboicl_register(SimpleNamespace(model=lambda cls: got.update({cls.name: cls})))
+    roboicl_register(SimpleNamespace(model=lambda name, factory: got.update({name: factory})))
     assert got == {"replay": ReplayModel}
 
 

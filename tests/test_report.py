@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 from roboicl_core.artifacts import append_jsonl, atomic_write_json, read_jsonl, scrub
-from roboicl_core.hydra_callbacks import write_comparison
 from roboicl_core.report import summarise, write_reports
+from roboicl_core.sweep import write_comparison
 
 
 def row(task, category, layout, score, **kw):

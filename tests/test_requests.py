@@ -5,9 +5,10 @@ import pytest
 
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.grammar import END_OF_REFERENCE, ImagePart, TextPart, ToolCall, ToolResult, UserMessage
+from roboicl_core.instructions import act_tool
 from roboicl_core.memory import SELECTORS
 from roboicl_core.providers import prefix_is_stable
-from roboicl_core.requests import ImageBudgetError, RequestBuilder, act_tool
+from roboicl_core.requests import ImageBudgetError, RequestBuilder
 from roboicl_core.types import Exchange, Interaction, InvalidActionReceipt
 from tests.support import icl_helpers as h
 

@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from roboicl_core.execution import Executor, parse_act
+from roboicl_core.execution import Executor
 from roboicl_core.types import ControllerEvent, InvalidActionReceipt, Progress, TaskSpec
+from roboicl_core.validation import parse_act
 
 
 @dataclass

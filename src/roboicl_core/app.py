@@ -121,9 +121,10 @@ def _user_errors(run_dir: Any) -> Iterator[None]:
     from .artifacts import RunDirectoryError, redact_text
     from .demo_import import DemoImportError
     from .demo_store import DemoIntegrityError, DemoStoreError
-    from .demos import DemonstrationError, WindowSelectionError
+    from .demos import DemonstrationError
     from .export import ExportError
     from .requests import ImageBudgetError
+    from .windows import WindowSelectionError
 
     try:
         yield

@@ -6,8 +6,8 @@ with these attributes; ``isinstance(obj, Embodiment)`` checks the shape at regis
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 from .types import (
@@ -17,9 +17,11 @@ from .types import (
     GateJudgment,
     IKResult,
     Interaction,
+    JsonValue,
     ModelReply,
     Observation,
     Progress,
+    ResultRow,
     RobotState,
     TaskSpec,
 )
@@ -72,7 +74,7 @@ class Embodiment(Protocol):
         """Release simulator and renderer resources."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class EpisodeInfo:
     """What a model backend may know about the episode it serves (no privileged state)."""
 
@@ -82,7 +84,7 @@ class EpisodeInfo:
     layout: int
     seed: int
     episode_id: str
-    embodiment: Any = None
+    embodiment: Embodiment | None = None
     """The embodiment object; only privileged backends (``scripted``) may use it."""
 
 
@@ -132,27 +134,8 @@ class MemorySelector(Protocol):
         """Upper bound on interactions shown in full (``None``: unbounded)."""
 
 
-class _ReadAsMapping:
-    """``context["key"]`` still works for one release (contexts were dicts), with a DeprecationWarning."""
-
-    def __getitem__(self, key: str) -> Any:
-        import warnings
-
-        if key not in {f.name for f in fields(self)}:  # type: ignore[arg-type]
-            raise KeyError(key)
-        warnings.warn(f"{type(self).__name__}[{key!r}] is deprecated; read the attribute context.{key}",
-                      DeprecationWarning, stacklevel=2)
-        return getattr(self, key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        return getattr(self, key, default)
-
-    def keys(self) -> list[str]:  # so dict(context) and {**context} keep working, with the warning
-        return [f.name for f in fields(self)]  # type: ignore[arg-type]
-
-
 @dataclass(frozen=True)
-class ActContext(_ReadAsMapping):
+class ActContext:
     """What ``roboicl_before_act`` may judge a chunk by, besides the chunk itself."""
 
     step: int
@@ -163,7 +146,7 @@ class ActContext(_ReadAsMapping):
 
 
 @dataclass(frozen=True)
-class EpisodeContext(_ReadAsMapping):
+class EpisodeContext:
     """The episode ``roboicl_episode_start`` / ``roboicl_episode_end`` observe."""
 
     task: TaskSpec
@@ -176,28 +159,13 @@ class EpisodeContext(_ReadAsMapping):
 
 
 @dataclass(frozen=True)
-class RunContext(_ReadAsMapping):
+class RunContext:
     """The finished suite ``roboicl_run_end`` observes."""
 
     run_dir: str
     settings: Any
-    rows: Sequence[Mapping[str, Any]]
-    summary: Mapping[str, Any]
-
-
-class Registrar(Protocol):
-    """What ``roboicl_register(registrar)`` receives: one method per kind a plugin contributes.
-
-    Each takes ``(name, factory)`` or, when the object carries its name (``obj.name``), ``(obj)``;
-    ``task`` takes a ``TaskSpec``. ``roboicl_core.plugins.Registrar`` implements it.
-    """
-
-    def embodiment(self, *args: Any) -> None: ...
-    def task(self, spec: TaskSpec) -> None: ...
-    def model(self, *args: Any) -> None: ...
-    def memory(self, *args: Any) -> None: ...
-    def gate(self, *args: Any) -> None: ...
-    def demo_source(self, *args: Any) -> None: ...
+    rows: Sequence[ResultRow]
+    summary: Mapping[str, JsonValue]
 
 
 @runtime_checkable
@@ -231,7 +199,7 @@ class ImageBudgeted(Protocol):
         """This selector, never showing more than ``images`` LIVE observation images."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class GateContext:
     """Everything a gate may judge from: proprioception, tracking and the plan; never RGB."""
 
@@ -246,7 +214,21 @@ class GateContext:
     executed_rows: FloatArray
     step: int
     step_limit: int
-    extra: dict[str, Any] = field(default_factory=dict)
+    arm_names: tuple[str, ...]
+    """Arms in action-row order."""
+    plan_rows: int
+    """P: rows the act call predicted."""
+    segment_index: int
+    """Which segment of the plan ran last (0: the one the model call dispatched)."""
+    reused_steps: int
+    """Steps of this plan already run on the gate's approval."""
+    plan_start_step: int
+    """The step the plan's first segment started at."""
+    max_translation_m: float
+    max_rotation_rad: float
+    """The per-step bounds the rows were validated against."""
+    segment_tracking: Sequence[Mapping[str, Mapping[str, float]]] = ()
+    """Per executed step of the last segment, each arm's tracking errors."""
 
 
 @runtime_checkable
@@ -267,3 +249,49 @@ class DemoSource(Protocol):
 
     def trajectories(self) -> Iterator[Any]:
         """Recorded ``roboicl_core.demos.Trajectory`` objects."""
+
+
+class Registrar:
+    """What ``roboicl_register(registrar)`` receives: one typed method per kind a plugin contributes.
+
+    Each takes the name users select it by (``embodiment=<name>``) and its factory, which the core calls
+    with that kind's options (as tox's ``add_run_env``); ``task`` takes a ``TaskSpec``, which carries its
+    name and embodiment. ``roboicl_core.plugins`` makes one per plugin, so each entry is that plugin's.
+    """
+
+    def __init__(self, add: Callable[[str, str, object], None]) -> None:
+        self._add = add  # (kind, name, factory or TaskSpec) into the registry, as this plugin's
+
+    def _factory(self, kind: str, name: str, factory: Callable[..., object]) -> None:
+        # Plugins are untyped code: a wrong call is refused here, naming the form that works.
+        if not isinstance(name, str) or not name:
+            raise TypeError(f"registrar.{kind}(name, factory): the name must be a non-empty str, got {name!r}")
+        if not callable(factory):
+            raise TypeError(f"registrar.{kind}({name!r}, factory): the factory must be callable, got {factory!r}")
+        self._add(kind, name, factory)
+
+    def embodiment(self, name: str, factory: Callable[..., Embodiment]) -> None:
+        """An embodiment: ``factory(**embodiment options) -> Embodiment``."""
+        self._factory("embodiment", name, factory)
+
+    def task(self, spec: TaskSpec) -> None:
+        """A task: a ``TaskSpec`` naming its embodiment (keyed by ``embodiment/name``)."""
+        if not isinstance(spec, TaskSpec):
+            raise TypeError(f"registrar.task expects a TaskSpec, got {type(spec).__name__}")
+        self._add("task", f"{spec.embodiment}/{spec.name}", spec)
+
+    def model(self, name: str, factory: Callable[..., ModelBackend]) -> None:
+        """A model backend: ``factory(**model options) -> ModelBackend``."""
+        self._factory("model", name, factory)
+
+    def memory(self, name: str, factory: Callable[..., MemorySelector]) -> None:
+        """A memory selector: ``factory(**memory options) -> MemorySelector``."""
+        self._factory("memory", name, factory)
+
+    def gate(self, name: str, factory: Callable[..., Gate]) -> None:
+        """An action-reuse gate: ``factory(**gate options) -> Gate``."""
+        self._factory("gate", name, factory)
+
+    def demo_source(self, name: str, factory: Callable[..., DemoSource]) -> None:
+        """A demonstration source: ``factory(spec=, task=, embodiment=, count=, **demos options) -> DemoSource``."""
+        self._factory("demo_source", name, factory)

@@ -31,13 +31,11 @@ from .types import (
     RobotState,
     TrajectoryGap,
 )
-from .windows import (  # re-exported: window selection lives in windows.py
+from .windows import (
     WindowSelectionError,
-    gripper_events,
     select_windows,
     select_windows_gripper_events,
     select_windows_terminal_fallback,
-    uniform_targets,
     valid_rows,
     valid_starts,
 )
@@ -494,17 +492,9 @@ __all__ = [
     "TrainEpisode",
     "TrainObservation",
     "Trajectory",
-    "WindowSelectionError",
     "build_train_bundle",
     "build_train_episode",
-    "gripper_events",
-    "select_windows",
-    "select_windows_gripper_events",
-    "select_windows_terminal_fallback",
     "train_call_id",
-    "uniform_targets",
-    "valid_rows",
     "window_rows",
     "window_valid_mask",
-    "valid_starts",
 ]

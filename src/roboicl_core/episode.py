@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 from .budget import Budget
 from .contracts import ActContext, Embodiment, EpisodeInfo, Gate, GateContext, MemorySelector, ModelBackend
-from .execution import ExecutionResult, Executor, is_utf8_text, parse_act
+from .execution import ExecutionResult, Executor
 from .gates import NoGate
 from .horizon import resolve_horizon
 from .receipts import NoCallReceipt, SafetyHoldReceipt, gate_vote, merge_segments, replayable
@@ -37,6 +37,7 @@ from .types import (
     TaskSpec,
     Usage,
 )
+from .validation import is_utf8_text, parse_act
 
 
 class EpisodeRecorder(Protocol):
@@ -174,16 +175,14 @@ class PlanReuse:
             executed_rows=chunk.rows[:offset].copy(),
             step=seg.observation.step,
             step_limit=self.step_limit,
-            extra={
-                "arm_names": self.spec.arm_names,
-                "plan_rows": self.plan_rows,
-                "segment_index": segment_index,
-                "reused_steps": reused,
-                "plan_start_step": first.receipt.start_step,
-                "max_translation_m": self.spec.max_translation_m,
-                "max_rotation_rad": self.spec.max_rotation_rad,
-                "segment_tracking": [s.tracking for s in seg.steps],
-            },
+            arm_names=self.spec.arm_names,
+            plan_rows=self.plan_rows,
+            segment_index=segment_index,
+            reused_steps=reused,
+            plan_start_step=first.receipt.start_step,
+            max_translation_m=self.spec.max_translation_m,
+            max_rotation_rad=self.spec.max_rotation_rad,
+            segment_tracking=[s.tracking for s in seg.steps],
         )
 
     def _more(self, segments: list[ExecutionResult], offset: int) -> bool:

@@ -1,7 +1,7 @@
 """The deterministic execution layer: validated chunk -> executed prefix -> receipt.
 
 The model's raw ``act`` arguments become an ``ActionChunk`` (or a zero-step refusal) in
-``validation.parse_act``, re-exported here.
+``validation.parse_act``, before they reach this layer.
 
 ``Executor.execute`` runs a chunk one control step at a time:
 
@@ -28,13 +28,8 @@ from .contracts import ActContext, PeriodicJoints
 from .geometry import accumulate_pose, wrap_angle
 from .grammar import (  # one implementation for TRAIN and LIVE
     HOLD_ARM_TARGETS,
-    HOLD_EFFECT,
     HOLD_GRIPPER_TARGETS,
-    MAX_NOTE_CHARS,
-    command_json,
     execution_receipt,
-    ledger_sha256,
-    row_layout,
     tracking_json,
 )
 from .types import (
@@ -49,7 +44,6 @@ from .types import (
     Observation,
     RobotState,
 )
-from .validation import ACT_FIELDS, BOUND_TOLERANCE, MAX_ARGUMENT_CHARS, is_utf8_text, parse_act
 
 #: Consecutive over-limit tracking residuals that interrupt a chunk.
 TRACKING_CONSECUTIVE = 2
@@ -532,22 +526,10 @@ class Executor:
 
 
 __all__ = [
-    "ACT_FIELDS",
-    "BOUND_TOLERANCE",
-    "HOLD_ARM_TARGETS",
-    "HOLD_EFFECT",
-    "HOLD_GRIPPER_TARGETS",
-    "MAX_ARGUMENT_CHARS",
-    "MAX_NOTE_CHARS",
     "TRACKING_REASON",
     "ExecutionResult",
     "Executor",
     "StepRecord",
-    "command_json",
-    "is_utf8_text",
-    "ledger_sha256",
-    "parse_act",
     "refusal_summary",
-    "row_layout",
     "tracking_residual",
 ]

@@ -11,11 +11,13 @@ import importlib.metadata as importlib_metadata
 import os
 import warnings
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import pluggy
 
 from . import hookspecs
+from .contracts import Registrar
 from .types import TaskSpec
 
 ENTRY_POINT_GROUP = "roboicl"
@@ -88,57 +90,6 @@ class Registry:
         return tasks[name]
 
 
-class Registrar:
-    """What ``roboicl_register(registrar)`` receives: one method per kind a plugin can contribute.
-
-    ``registrar.memory("gripper_events", GripperEventMemory)`` or, when the object carries its name,
-    ``registrar.memory(GripperEventMemory)``; tasks are ``TaskSpec`` records and carry theirs
-    (``registrar.task(spec)``, keyed by ``embodiment/name``).
-    """
-
-    def __init__(self, registry: Registry, plugin: str) -> None:
-        self._registry, self._plugin = registry, plugin
-
-    def _add(self, kind: str, args: tuple[Any, ...]) -> None:
-        if len(args) == 1:
-            (obj,) = args
-            name = getattr(obj, "name", None)
-            if not isinstance(name, str) or not name:
-                raise TypeError(f"registrar.{kind}({obj!r}): the object has no .name; give it one, or "
-                                f"register it as registrar.{kind}('<name>', obj)")
-        elif len(args) == 2:
-            name, obj = args
-        else:
-            raise TypeError(f"registrar.{kind} takes (obj) or (name, obj), got {len(args)} arguments")
-        self._registry.add(kind, str(name), obj, self._plugin)
-
-    def embodiment(self, *args: Any) -> None:
-        """An embodiment factory: ``factory(**embodiment options) -> Embodiment``."""
-        self._add("embodiment", args)
-
-    def task(self, spec: TaskSpec) -> None:
-        """A task: a ``roboicl_core.types.TaskSpec`` naming its embodiment."""
-        if not isinstance(spec, TaskSpec):
-            raise TypeError(f"registrar.task expects a TaskSpec, got {type(spec).__name__}")
-        self._registry.add("task", f"{spec.embodiment}/{spec.name}", spec, self._plugin)
-
-    def model(self, *args: Any) -> None:
-        """A model backend factory: ``factory(**model options) -> ModelBackend``."""
-        self._add("model", args)
-
-    def memory(self, *args: Any) -> None:
-        """A memory selector factory: ``factory(**memory options) -> MemorySelector``."""
-        self._add("memory", args)
-
-    def gate(self, *args: Any) -> None:
-        """An action-reuse gate factory: ``factory(**gate options) -> Gate``."""
-        self._add("gate", args)
-
-    def demo_source(self, *args: Any) -> None:
-        """A demonstration source factory: ``factory(spec=, task=, embodiment=, count=, **options)``."""
-        self._add("demo_source", args)
-
-
 @dataclass
 class PluginInfo:
     name: str
@@ -209,28 +160,18 @@ class _Manager:
         return sorted(out, key=lambda p: (not p.builtin, p.name))
 
 
-#: Hooks of the earlier API, one per kind, and the registrar method each now calls.
-LEGACY_HOOKS = {
-    "roboicl_register_embodiments": "embodiment",
-    "roboicl_register_tasks": "task",
-    "roboicl_register_models": "model",
-    "roboicl_register_memory_selectors": "memory",
-    "roboicl_register_gates": "gate",
-    "roboicl_register_demo_sources": "demo_source",
-}
-
-
 def fill_registry(pm: pluggy.PluginManager, registry: Registry) -> None:
-    """Call every registration hook of ``pm``'s plugins into ``registry``.
+    """Call ``roboicl_register(registrar)`` of ``pm``'s plugins into ``registry``, in hook order.
 
-    ``roboicl_register(registrar)`` first, then the per-kind hooks of the earlier API, each given the
-    matching ``Registrar`` method as its ``register`` (pluggy warned when such a plugin was registered).
+    One plugin at a time, through pluggy's own hook caller (``subset_hook_caller`` leaves out the
+    others), so each gets a ``Registrar`` that records its entries as that plugin's.
     """
-    for impl in pm.hook.roboicl_register.get_hookimpls():
-        impl.function(registrar=Registrar(registry, pm.get_name(impl.plugin) or "?"))
-    for hook_name, method in LEGACY_HOOKS.items():
-        for impl in getattr(pm.hook, hook_name).get_hookimpls():
-            impl.function(register=getattr(Registrar(registry, pm.get_name(impl.plugin) or "?"), method))
+    hook = pm.hook.roboicl_register
+    plugins = [impl.plugin for impl in hook.get_hookimpls()]
+    for plugin in plugins:
+        name = pm.get_name(plugin) or "?"
+        caller = pm.subset_hook_caller(hook.name, remove_plugins=[p for p in plugins if p is not plugin])
+        caller(registrar=Registrar(partial(registry.add, plugin=name)))
 
 
 def _misspelled_hooks(plugin: Any) -> list[str]:

@@ -15,8 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from .execution import HOLD_ARM_TARGETS, HOLD_GRIPPER_TARGETS, ExecutionResult, refusal_summary
-from .grammar import execution_receipt
+from .execution import ExecutionResult, refusal_summary
+from .grammar import HOLD_ARM_TARGETS, HOLD_GRIPPER_TARGETS, execution_receipt
 from .types import ActCall, GateJudgment
 
 #: Longest gate reason kept in a receipt's ``gate_votes`` (a model-backed gate may write paragraphs).

@@ -585,7 +585,6 @@ class RequestBuilder:
 
 
 __all__ = [
-    "ImageBudgetError", "check_image_budget", "ImagePart", "Message", "Request", "RequestBuilder", "TextPart",
-    "ToolCall", "ToolResult", "UserMessage", "act_tool", "image_tokens", "instructions_text", "message_bytes",
+    "ImageBudgetError", "check_image_budget", "Request", "RequestBuilder", "image_tokens", "message_bytes",
     "message_json", "message_tokens", "write_blobs",
 ]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeAlias, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,10 @@ WINDOW_METHODS: tuple[str, ...] = ("uniform", "terminal_fallback", "gripper_even
 #: Annotation aliases: float arrays (poses, joints, action rows, matrices) and ``HxWx3`` uint8 RGB images.
 FloatArray = NDArray[np.float64]
 ImageArray = NDArray[np.uint8]
+#: A value as JSON holds it, and a results row (one ``results.jsonl`` line: an episode's outcome, accounting and
+#: the settings it ran with), which the episode and run observers receive.
+JsonValue: TypeAlias = "str | int | float | bool | None | list[JsonValue] | dict[str, JsonValue]"
+ResultRow: TypeAlias = "Mapping[str, JsonValue]"
 
 
 # --------------------------------------------------------------------------------------------------

@@ -49,9 +49,8 @@ class ArmFacts:
 
 
 def arm_names(context: GateContext) -> tuple[str, ...]:
-    """Arms in action-row order (the loop passes them; otherwise the state's order)."""
-    names = context.extra.get("arm_names") if context.extra else None
-    return tuple(names) if names else tuple(context.state.arms)
+    """Arms in action-row order."""
+    return context.arm_names
 
 
 def next_segment(context: GateContext) -> np.ndarray:
@@ -67,7 +66,7 @@ def _worst(tracking: Sequence[Mapping[str, Any]], arm: str, key: str) -> float:
 
 def arm_facts(context: GateContext) -> list[ArmFacts]:
     """Per-arm facts; tracking is the worst over the last segment when the loop supplies it."""
-    tracking: list[Mapping[str, Any]] = list(context.extra.get("segment_tracking") or []) if context.extra else []
+    tracking: list[Mapping[str, Any]] = list(context.segment_tracking)
     if context.latest_tracking:
         tracking.append(context.latest_tracking)
     nxt = next_segment(context)

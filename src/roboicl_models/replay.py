@@ -142,4 +142,4 @@ class ReplayModel:
 
 @hookimpl
 def roboicl_register(registrar):
-    registrar.model(ReplayModel)  # ReplayModel.name == "replay"
+    registrar.model("replay", ReplayModel)

@@ -213,4 +213,4 @@ class ScriptedModel:
 
 @hookimpl
 def roboicl_register(registrar):
-    registrar.model(ScriptedModel)  # ScriptedModel.name == "scripted"
+    registrar.model("scripted", ScriptedModel)

@@ -40,7 +40,7 @@ class GripperEventMemory:
 
 @hookimpl
 def roboicl_register(registrar):
-    registrar.memory(GripperEventMemory)  # GripperEventMemory.name == "gripper_events"
+    registrar.memory("gripper_events", GripperEventMemory)
 
 
 @hookimpl

@@ -20,12 +20,13 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from roboicl_core import hookimpl
+from roboicl_core.contracts import ActContext
 from roboicl_core.geometry import accumulate_pose
+from roboicl_core.types import ActionChunk
 
 ENV_BOX = "ROBOICL_SAFETY_BOX"
 ENV_EMBODIMENTS = "ROBOICL_SAFETY_BOX_EMBODIMENTS"
@@ -88,11 +89,11 @@ def active_box() -> SafetyBox | None:
     return SafetyBox(tuple(values[:3]), tuple(values[3:]), names)
 
 
-def first_exit(box: SafetyBox, chunk: Any, context: dict) -> tuple[int, str, np.ndarray] | None:
+def first_exit(box: SafetyBox, chunk: ActionChunk, context: ActContext) -> tuple[int, str, np.ndarray] | None:
     """(row, arm, target position) of the first dispatched target outside ``box``, or ``None``."""
     spec = context.spec
     rows = np.asarray(chunk.rows, dtype=float)
-    dispatched = int(context.get("dispatched_steps", len(rows)))
+    dispatched = int(context.dispatched_steps)
     for a, arm in enumerate(spec.arms):
         pose = np.asarray(context.state.arms[arm.name].ee_pose, dtype=float)
         block = rows[:dispatched, spec.arm_slice(a)]
@@ -104,7 +105,7 @@ def first_exit(box: SafetyBox, chunk: Any, context: dict) -> tuple[int, str, np.
 
 
 @hookimpl
-def roboicl_before_act(chunk, context):
+def roboicl_before_act(chunk: ActionChunk, context: ActContext) -> str | None:
     box = active_box()
     if box is None or not box.applies_to(context.spec.name):
         return None
