@@ -77,8 +77,9 @@ def check_before_start(settings: RunSettings) -> None:
 
 
 def run_command(cfg: DictConfig) -> float | None:
-    from .artifacts import atomic_write_text, config_secrets, register_secrets, scrub
+    from .artifacts import atomic_write_text
     from .evaluate import make_gate, make_model
+    from .secrets import config_secrets, register_secrets, scrub
 
     data = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig gives a dict
     register_secrets(config_secrets(data))  # a literal model.api_key never reaches a file or log
@@ -118,12 +119,13 @@ _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, err
 @contextlib.contextmanager
 def _user_errors(run_dir: Any) -> Iterator[None]:
     """Store, demonstration and disk problems end the run with one line naming the fix."""
-    from .artifacts import RunDirectoryError, redact_text
+    from .artifacts import RunDirectoryError
     from .demo_import import DemoImportError
     from .demo_store import DemoIntegrityError, DemoStoreError
     from .demos import DemonstrationError
     from .export import ExportError
     from .requests import ImageBudgetError
+    from .secrets import redact_text
     from .windows import WindowSelectionError
 
     try:
@@ -155,7 +157,7 @@ def _run(settings: RunSettings, model: Any, gate: Any, locked: Any = None) -> fl
         rows = run_suite(settings, model=None if parallel else model, gate=None if parallel else gate,
                          locked=locked)
     except ModelUnavailableError as exc:
-        from .artifacts import redact_text
+        from .secrets import redact_text
 
         raise UserError(f"the run stopped: {redact_text(str(exc))} (run directory: {settings.run_dir})") from None
     except RunBudgetReached as stop:
@@ -192,7 +194,7 @@ def _record(settings: RunSettings) -> None:
         have = store.count(task.embodiment, task.name)
         ensure_demonstrations(store, lambda: factory(**settings.embodiment_options), task,
                               have + settings.episodes if settings.append else settings.episodes,
-                              seed=settings.seed)
+                              seed=settings.seed, step_limit=settings.step_limit_for(task))
         print(f"{task.embodiment}/{task.name}: {store.count(task.embodiment, task.name)} demonstrations "
               f"in {store.path(task.embodiment, task.name)}")
     return None

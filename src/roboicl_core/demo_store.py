@@ -43,6 +43,7 @@ import numpy as np
 # demo_import reads h5py, pyarrow and imageio only inside its sources, so this import stays light.
 from .demo_import import LeRobotSource, RobomimicSource
 from .demos import Trajectory
+from .horizon import horizon_for
 from .types import ArmCommand, ArmState, CameraCalibration, EmbodimentSpec, FloatArray, RobotState, TaskSpec
 
 
@@ -422,10 +423,38 @@ def _read_demo(g: Any, path: Path, name: str, embodiment: str, spec: EmbodimentS
     )
 
 
+RECORDING_ENDINGS = ("success", "step_limit", "refusal")
+"""How a recording ends (``Trajectory.meta["ended_by"]``): the task succeeded, the step limit came,
+or the executor refused a row (``meta["refusal"]`` says why; what ran before it is kept)."""
+
+
+def recording_rows(expert: Any, step_limit: int) -> int:
+    """Rows per recorded chunk: the expert's ``record_rows`` (1 when it declares none).
+
+    ``record_rows = "horizon"`` records H-row chunks, H from the step limit as an episode takes it;
+    an integer is used as is. The default, 1, re-bases every row on the observed pose.
+    """
+    rows = getattr(expert, "record_rows", 1)
+    if rows == "horizon":
+        return horizon_for(step_limit)
+    if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+        raise DemoStoreError(
+            f"{type(expert).__name__}.record_rows={rows!r} is not valid; use 1 (one row per chunk), "
+            f"'horizon' (H-row chunks, as an episode runs) or an integer >= 1."
+        )
+    return rows
+
+
 def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int,
                          step_limit: int | None = None) -> Trajectory:
-    """Run the scripted expert through the core executor one step at a time, rendering every step."""
-    from .execution import Executor
+    """Run the scripted expert through the core executor, rendering every step.
+
+    The expert plans ``recording_rows`` rows at a time and the executor runs them as it runs a
+    model's chunk: targets accumulate on the commanded poses within a chunk and each chunk starts
+    from the observed pose. The recording ends at success, at the step limit, or at a row the
+    guards refuse; ``meta`` records which (``ended_by``, ``refusal``) and the score.
+    """
+    from .execution import Executor, refusal_summary
     from .images import encode_jpeg
     from .types import ActionChunk
 
@@ -434,7 +463,8 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
     obs = embodiment.reset(task, layout, seed)
     expert = embodiment.expert()
     expert.reset()
-    executor = Executor(embodiment, spec, 1, tracking_guard=False)
+    chunk_rows = recording_rows(expert, limit)
+    executor = Executor(embodiment, spec, chunk_rows, tracking_guard=False)
     # Simulator states, when the embodiment can give them (an optional privileged extra with
     # sim_model() and sim_env(), as robosuite's Franka has), for robomimic replay.
     sim_state = getattr(embodiment, "sim_state", None)
@@ -444,13 +474,11 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
     actions: list[FloatArray] = []
     targets: list[dict[str, ArmCommand]] = []
     success = embodiment.progress().success
-    while obs.step < limit and not success:
-        rows = np.asarray(expert.plan(1), dtype=float)[:1]
-        result = executor.execute(ActionChunk(rows, "expert"), obs, max_steps=1)
-        if result.receipt.executed_steps == 0:
-            break  # the expert asked for something the guards refuse: keep what was recorded
-        actions.append(rows[0])
-        targets.append(dict(result.steps[0].commands))
+    refusal: str | None = None
+
+    def record_step(step: int) -> bool:
+        """After each executed step: the rendered observation, and whether the recording is over."""
+        nonlocal obs, success
         obs = embodiment.observe(render=True)
         states.append(obs.state)
         if sim_state is not None and sim_states is not None:
@@ -458,9 +486,28 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
         for c in spec.camera_names:
             frames[c].append(encode_jpeg(obs.images[c]))
         success = embodiment.progress().success
+        return success or step >= limit
+
+    while obs.step < limit and not success:
+        rows = np.asarray(expert.plan(chunk_rows), dtype=float)[:chunk_rows]
+        result = executor.execute(ActionChunk(rows, "expert"), obs, max_steps=limit - obs.step,
+                                  should_stop=record_step)
+        actions.extend(rows[: result.receipt.executed_steps])
+        targets.extend(dict(s.commands) for s in result.steps)
+        if result.rejected or result.receipt.executed_steps == 0:
+            # The expert asked for something the guards refuse: keep what was recorded, say why.
+            refusal = refusal_summary(result.receipt.to_json())
+            break
+    ended_by = "success" if success else "refusal" if refusal is not None else "step_limit"
     source = hashlib.sha256(
         f"{spec.name}/{task.name}/layout{layout}/seed{seed}/{len(actions)}".encode()
     ).hexdigest()
+    meta: dict[str, Any] = {"score": embodiment.progress().score, "recorder": "scripted_expert",
+                            "ended_by": ended_by}
+    if refusal is not None:
+        meta["refusal"] = refusal
+    if chunk_rows > 1:
+        meta["chunk_rows"] = chunk_rows
     return Trajectory(
         source_id=source,
         task=task.name,
@@ -473,29 +520,44 @@ def record_demonstration(embodiment: Any, task: TaskSpec, layout: int, seed: int
         layout=layout,
         seed=seed,
         success=bool(success),
-        meta={"score": embodiment.progress().score, "recorder": "scripted_expert"},
+        meta=meta,
         sim_states=np.asarray(sim_states) if sim_states is not None else None,
         sim_model=embodiment.sim_model() if sim_states is not None else None,
         sim_env=embodiment.sim_env() if sim_states is not None else None,
     )
 
 
+def describe_recording(traj: Trajectory, step_limit: int) -> str:
+    """One failed (or successful) recording in a phrase: its layout, score and how it ended."""
+    meta = traj.meta or {}
+    steps = len(traj.actions)
+    how = {
+        "success": f"succeeded after {steps} steps",
+        "step_limit": f"reached the step limit of {step_limit} steps",
+        "refusal": f"ended at step {steps} by a refused row: {meta.get('refusal')}",
+    }.get(str(meta.get("ended_by")), f"ended after {steps} steps")
+    return f"layout {traj.layout}: score {meta.get('score')}, {how}"
+
+
 def ensure_demonstrations(store: DemoStore, embodiment_factory: Callable[[], Any], task: TaskSpec,
                           count: int, seed: int = 0, max_attempts: int | None = None,
-                          progress: bool = True) -> None:
+                          progress: bool = True, step_limit: int | None = None) -> None:
     """Record successful demonstrations until the store holds ``count`` for ``task``.
 
-    The store's lock is held throughout, so a second recorder of the same task waits and then
-    finds the demonstrations this one recorded instead of recording the same layouts again.
+    ``step_limit`` (default: the task's) bounds each recording. The store's lock is held
+    throughout, so a second recorder of the same task waits and then finds the demonstrations this
+    one recorded instead of recording the same layouts again. When too few succeed, the error names
+    each layout tried, its score and how its recording ended.
     """
     if store.count(task.embodiment, task.name) >= count:
         return
     with store.locked(task.embodiment, task.name):
-        _record_missing(store, embodiment_factory, task, count, seed, max_attempts, progress)
+        _record_missing(store, embodiment_factory, task, count, seed, max_attempts, progress,
+                        step_limit or task.step_limit)
 
 
 def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], task: TaskSpec,
-                    count: int, seed: int, max_attempts: int | None, progress: bool) -> None:
+                    count: int, seed: int, max_attempts: int | None, progress: bool, step_limit: int) -> None:
     have = store.count(task.embodiment, task.name)
     if have >= count:
         return
@@ -507,6 +569,7 @@ def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], tas
     attempts = max_attempts or 4 * count
     bar = tqdm(total=count, initial=have, desc=f"recording {task.name} demonstrations",
                disable=not progress, unit="demo")
+    failed: list[Trajectory] = []
     try:
         # Continue after the last stored layout: layouts whose recording failed leave holes, so the
         # count alone would record a stored layout again (a duplicate source in the TRAIN bundle).
@@ -515,10 +578,11 @@ def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], tas
         tried = 0
         while have < count and tried < attempts:
             layout = task.demo_layout(index)
-            traj = record_demonstration(embodiment, task, layout, seed)
+            traj = record_demonstration(embodiment, task, layout, seed, step_limit=step_limit)
             index += 1
             tried += 1
             if not traj.success:
+                failed.append(traj)
                 continue
             store._append_locked(traj, embodiment.spec, run_provenance())
             have += 1
@@ -527,9 +591,15 @@ def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], tas
         bar.close()
         embodiment.close()
     if have < count:
+        endings = {str((t.meta or {}).get("ended_by")) for t in failed}
+        fixes = ["ask for fewer shots"]
+        if "step_limit" in endings:
+            fixes.append("raise the step limit (`record ... step_limit=N`)")
+        fixes.append("fix the expert")
         raise DemoStoreError(
             f"the scripted expert succeeded on only {have} of {tried} demonstration layouts of "
-            f"{task.embodiment}/{task.name}; ask for fewer shots or fix the expert."
+            f"{task.embodiment}/{task.name} ({'; '.join(describe_recording(t, step_limit) for t in failed)}); "
+            f"{', '.join(fixes[:-1])} or {fixes[-1]}."
         )
 
 
@@ -539,7 +609,7 @@ class HDF5DemoSource:
     name = "hdf5"
 
     def __init__(self, root: str, embodiment: str, task: str, spec: EmbodimentSpec,
-                 count: int | None = None, **_: Any) -> None:
+                 count: int | None = None) -> None:
         self.store = DemoStore(root)
         self.embodiment, self.task, self.spec, self.count = embodiment, task, spec, count
 
