@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 from roboicl_core.grammar import act_arguments  # noqa: E402
 from roboicl_core.images import ImageCache  # noqa: E402
 from roboicl_core.memory import SELECTORS  # noqa: E402
-from roboicl_core.providers import to_responses  # noqa: E402
+from roboicl_core.provider_kit import to_responses  # noqa: E402
 from roboicl_core.requests import RequestBuilder  # noqa: E402
 from roboicl_core.types import (  # noqa: E402
     ActCall,

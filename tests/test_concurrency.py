@@ -68,7 +68,7 @@ def _compose(tmp_path):
 def test_a_provider_error_crosses_from_a_worker_process_intact():
     import pickle
 
-    from roboicl_litellm.faults import ProviderError
+    from roboicl_core.provider_kit import ProviderError
 
     error = pickle.loads(pickle.dumps(ProviderError("down", kind="server", retryable=True, attempts=3, status=503)))
     assert (str(error), error.kind, error.retryable, error.attempts, error.status) == ("down", "server", True, 3, 503)

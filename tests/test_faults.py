@@ -167,7 +167,7 @@ def test_episodes_finish_with_a_fixed_share_of_failing_calls(suite):
 
 
 def test_faults_beyond_the_retry_bound_stop_the_run_and_a_rerun_resumes(suite):
-    from roboicl_litellm.faults import ProviderError
+    from roboicl_core.provider_kit import ProviderError
 
     make, schedule, server = suite
     settings, model = make(layouts=(0, 1))

@@ -232,7 +232,7 @@ def test_an_episode_cost_that_is_not_a_number_counts_as_the_limit_reached():
 
 @pytest.mark.parametrize("api,name", WIRE_FORMATS)
 def test_a_trickling_reply_ends_the_attempt_within_twice_timeout_s(api, name, srv, request_):
-    from roboicl_litellm.faults import ProviderError
+    from roboicl_core.provider_kit import ProviderError
 
     srv.script(fp.trickle(0.2, 60.0))
     model = _model(srv, name, api_mode=api, timeout_s=3, max_attempts=1)

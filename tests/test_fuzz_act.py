@@ -27,9 +27,9 @@ from hypothesis import strategies as st
 from roboicl_core.episode import EpisodeSettings, NullRecorder, run_episode
 from roboicl_core.grammar import MAX_NOTE_CHARS
 from roboicl_core.memory import SELECTORS
+from roboicl_core.provider_kit import parse_chat_reply, parse_responses_reply
 from roboicl_core.types import ActCall, ActionChunk, InvalidActionReceipt, ModelReply, Usage
 from roboicl_core.validation import BOUND_TOLERANCE, MAX_ARGUMENT_CHARS, parse_act
-from roboicl_litellm.backend import parse_chat_reply, parse_responses_reply
 from tests.support.toy_arm import REACH_TASK, TOY_ARM_SPEC, ToyArm
 
 H = 5

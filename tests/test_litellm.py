@@ -10,21 +10,21 @@ import time
 
 import pytest
 
-from roboicl_core import providers
+from roboicl_core import provider_kit as providers
 from roboicl_core.grammar import ImagePart, UserMessage
 from roboicl_core.memory import SELECTORS
-from roboicl_core.requests import RequestBuilder
-from roboicl_core.types import Exchange, InvalidActionReceipt
-from roboicl_litellm.faults import (
+from roboicl_core.provider_kit import (
     Fault,
     ProviderConfigError,
     ProviderError,
     RetryPolicy,
     call_with_retries,
     classify,
+    normalise_usage,
     retry_after_seconds,
 )
-from roboicl_litellm.usage import normalise_usage
+from roboicl_core.requests import RequestBuilder
+from roboicl_core.types import Exchange, InvalidActionReceipt
 from tests.support import fake_provider as fp
 from tests.support import icl_helpers as h
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from roboicl_core import providers
+from roboicl_core import provider_kit as providers
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.episode import EpisodeSettings, run_episode
 from roboicl_core.memory import SELECTORS
@@ -566,8 +566,8 @@ def test_openai_models_that_take_per_block_cache_breakpoints_get_them_on_the_res
     ({"max_output_tokens": 1024, "reasoning_effort": "minimal"}, "model.max_output_tokens=1024"),
 ])
 def test_options_anthropic_refuses_with_thinking_are_refused_before_any_call(srv, options, knob):
+    from roboicl_core.provider_kit import ProviderConfigError
     from roboicl_litellm.backend import LiteLLMModel
-    from roboicl_litellm.faults import ProviderConfigError
 
     with pytest.raises(ProviderConfigError, match=re.escape(knob)):
         LiteLLMModel(ANTHROPIC, api_base=srv.url, api_key=KEY, sleep=lambda s: None, **options)

@@ -11,15 +11,8 @@ import pytest
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.grammar import TextPart, UserMessage
 from roboicl_core.memory import SELECTORS
-from roboicl_core.providers import (
-    cacheable_share,
-    estimate_tokens,
-    prefix_is_stable,
-    to_anthropic,
-    to_chat_completions,
-    to_responses,
-)
-from roboicl_core.requests import Request, RequestBuilder
+from roboicl_core.provider_kit import to_anthropic, to_chat_completions, to_responses
+from roboicl_core.requests import Request, RequestBuilder, prefix_is_stable
 from roboicl_core.types import ActCall, Exchange, Interaction, InvalidActionReceipt
 from tests.support import icl_helpers as h
 
@@ -177,5 +170,5 @@ def test_token_estimates():
     req = Request("i" * 40, {"name": "act"}, messages, "h" * 64, 1)
     head = (40 + len(json.dumps({"name": "act"}))) // 4 + 1
     per_image = -(-24 * 6 // 750)
-    assert estimate_tokens(req) == head + 100 + 100 + per_image
-    assert cacheable_share(req) == pytest.approx((head + 100) / (head + 200 + per_image))
+    assert req.estimated_tokens == head + 100 + 100 + per_image
+    assert req.cacheable_share == pytest.approx((head + 100) / (head + 200 + per_image))

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 
-from roboicl_core.artifacts import append_jsonl, atomic_write_json, read_jsonl, scrub
+from roboicl_core.artifacts import append_jsonl, atomic_write_json, read_jsonl
 from roboicl_core.report import summarise, write_reports
+from roboicl_core.secrets import scrub
 from roboicl_core.sweep import write_comparison
 
 

@@ -3,12 +3,12 @@ from dataclasses import replace
 
 import pytest
 
+from roboicl_core.artifacts import write_blobs
 from roboicl_core.demos import build_train_bundle
 from roboicl_core.grammar import END_OF_REFERENCE, ImagePart, TextPart, ToolCall, ToolResult, UserMessage
 from roboicl_core.instructions import act_tool
 from roboicl_core.memory import SELECTORS
-from roboicl_core.providers import prefix_is_stable
-from roboicl_core.requests import ImageBudgetError, RequestBuilder
+from roboicl_core.requests import ImageBudgetError, RequestBuilder, prefix_is_stable
 from roboicl_core.types import Exchange, Interaction, InvalidActionReceipt
 from tests.support import icl_helpers as h
 
@@ -275,7 +275,8 @@ def test_to_json_stores_each_blob_once(tmp_path, two_shot):
     b = make_builder(spec, train=bundle)
     its = h.chain(spec, h.paper_boundaries())
     req = b.build(its, its[-1].end_observation, [])
-    dump = req.to_json(blob_dir=tmp_path)
+    write_blobs(req.images(), tmp_path)
+    dump = req.to_json()
     json.dumps(dump)
     images = [p for m in dump["messages"] if "parts" in m for p in m["parts"] if p["type"] == "image"]
     assert len(images) == req.image_count == 30
@@ -285,7 +286,7 @@ def test_to_json_stores_each_blob_once(tmp_path, two_shot):
     for i in images[:3]:
         assert (tmp_path / f"{i['sha256']}.jpg").stat().st_size == i["bytes"]
     mtimes = [f.stat().st_mtime_ns for f in files]
-    req.to_json(blob_dir=tmp_path)
+    write_blobs(req.images(), tmp_path)
     assert [f.stat().st_mtime_ns for f in sorted(tmp_path.glob("*.jpg"))] == mtimes
     assert all(isinstance(p, ImagePart) for p in req.images())
 

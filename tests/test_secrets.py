@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from roboicl_core.artifacts import REDACTED, EpisodeArtifacts, atomic_write_json, redact_text, scrub
+from roboicl_core.artifacts import EpisodeArtifacts, atomic_write_json
 from roboicl_core.memory import SELECTORS
 from roboicl_core.requests import RequestBuilder
+from roboicl_core.secrets import REDACTED, redact_text, scrub
 from roboicl_core.types import ActCall, ModelReply, Usage
 from tests.support import fake_provider as fp
 from tests.support import icl_helpers as h
@@ -80,8 +81,8 @@ def litellm():
 
 
 def test_a_refused_key_echoed_by_the_provider_is_redacted(litellm, monkeypatch):
+    from roboicl_core.provider_kit import ProviderError
     from roboicl_litellm.backend import LiteLLMModel
-    from roboicl_litellm.faults import ProviderError
 
     spec = h.bimanual_spec()
     chunks = h.chain(spec, [0, 15, 30])

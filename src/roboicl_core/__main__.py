@@ -68,7 +68,7 @@ class _RedactedStream:
         self._stream = stream
 
     def write(self, text: str) -> int:
-        from .artifacts import redact_text
+        from .secrets import redact_text
 
         self._stream.write(redact_text(text, replacement=REDACTED_SCALAR))
         return len(text)
@@ -121,7 +121,7 @@ def hydra_entry(cfg: DictConfig) -> float | None:
         # override, a literal model.api_key included.
         import traceback
 
-        from .artifacts import redact_text
+        from .secrets import redact_text
 
         print(redact_text(traceback.format_exc()), file=sys.stderr, end="")
         raise SystemExit(1) from None
@@ -158,11 +158,11 @@ def _help(command: str, args: list[str]) -> int:
         _load_config_plugins()
         problem = preflight(command, overrides)
         if problem is not None:
-            from .artifacts import redact_text
+            from .secrets import redact_text
 
             print(f"roboicl: error: {redact_text(problem)}", file=sys.stderr)
             return 2
-    from .artifacts import redact_text, register_secrets
+    from .secrets import redact_text, register_secrets
 
     register_secrets(command_line_secrets(overrides))  # the page shows model.api_key's value
     print(redact_text(command_help(command, overrides), replacement=REDACTED_SCALAR), end="")
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         return viewer.main(args[0] if args else None, args[1:])
     # A literal key on the command line is a secret from the first line Hydra logs.
-    from .artifacts import install_log_redaction, register_secrets
+    from .secrets import install_log_redaction, register_secrets
 
     register_secrets(command_line_secrets(args))
     install_log_redaction()
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROBOICL_LAUNCH_DIR", os.getcwd())
     problem = preflight(command, args)
     if problem is not None:
-        from .artifacts import redact_text
+        from .secrets import redact_text
 
         print(f"roboicl: error: {redact_text(problem)}", file=sys.stderr)
         return 2

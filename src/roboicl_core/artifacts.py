@@ -16,30 +16,28 @@ from __future__ import annotations
 
 import contextlib
 import json
-import logging
 import os
 import platform
-import re
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .grammar import ImagePart
 from .request_files import compact
+from .secrets import may_hold_secrets, scrub, secret_values
 from .types import EmbodimentSpec, ImageArray, ModelReply, Observation, Progress
 
 if TYPE_CHECKING:
     from imageio.core.format import Format
 
 
-SECRET_ENV_SUFFIXES = ("_API_KEY", "_TOKEN", "_SECRET", "_KEY")
-REDACTED = "[redacted]"
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, durable: bool = True) -> None:
@@ -144,6 +142,29 @@ def read_jsonl(path: str | os.PathLike[str]) -> list[Any]:
     return out
 
 
+def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str], stored: set[str] | None = None) -> int:
+    """Write each image as ``<sha256>.jpg`` unless present (atomic rename); returns files written.
+
+    ``stored`` (updated in place) names blobs known to be in ``blob_dir`` already, so a caller that
+    writes every request of an episode checks the disk once per image, not once per request.
+    """
+    root = Path(blob_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    written = 0
+    seen: set[str] = set() if stored is None else stored
+    for img in images:
+        if img.sha256 in seen:
+            continue
+        path = root / f"{img.sha256}.jpg"
+        if path.exists():
+            seen.add(img.sha256)
+            continue
+        atomic_write_bytes(path, img.jpeg, durable=False)
+        seen.add(img.sha256)
+        written += 1
+    return written
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
@@ -156,88 +177,6 @@ def _json_default(obj: Any) -> Any:
     if hasattr(obj, "__dict__"):
         return {k: v for k, v in vars(obj).items() if not k.startswith("_")}
     return repr(obj)
-
-
-#: Credentials this process was handed other than through the environment (a literal
-#: ``model.api_key`` on the command line); redacted like environment keys from then on.
-_REGISTERED_SECRETS: set[str] = set()
-
-
-def secret_values() -> list[str]:
-    """Values of environment variables that look like credentials, and registered secrets."""
-    env = [
-        v
-        for k, v in os.environ.items()
-        if k.upper().endswith(SECRET_ENV_SUFFIXES) and isinstance(v, str) and len(v) >= 8
-    ]
-    return [*env, *sorted(_REGISTERED_SECRETS - set(env))]
-
-
-_SECRET_KEYS = {"authorization", "api_key", "x-api-key", "api-key", "x-goog-api-key"}
-
-
-def config_secrets(data: Any) -> list[str]:
-    """String values under credential-looking keys (``api_key``, ...) anywhere in nested config data."""
-    found: list[str] = []
-
-    def walk(x: Any) -> None:
-        if isinstance(x, dict):
-            for k, v in x.items():
-                if isinstance(k, str) and k.lower() in _SECRET_KEYS and isinstance(v, str) and v:
-                    found.append(v)
-                else:
-                    walk(v)
-        elif isinstance(x, (list, tuple)):
-            for v in x:
-                walk(v)
-
-    walk(data)
-    return found
-
-
-def register_secrets(values: Iterable[Any]) -> None:
-    """Redact these values from everything written from now on (short ones would mangle text)."""
-    _REGISTERED_SECRETS.update(v for v in values if isinstance(v, str) and len(v) >= 8)
-
-
-_LOG_REDACTION = False
-
-
-def install_log_redaction() -> None:
-    """Redact known secrets from every log record of the process (Hydra's job lines included).
-
-    Hydra logs each job's overrides (``#0 : model.api_key=...``) before any job code runs, through
-    handlers it configures itself, so the record factory is the one place that sees them all.
-    """
-    global _LOG_REDACTION
-    if _LOG_REDACTION:
-        return
-    _LOG_REDACTION = True
-    make = logging.getLogRecordFactory()
-
-    def redacted(*args: Any, **kwargs: Any) -> logging.LogRecord:
-        record = make(*args, **kwargs)
-        try:
-            message = record.getMessage()
-        except Exception:  # a malformed record is logging's problem to report, not ours
-            return record
-        clean = redact_text(message)
-        if clean != message:
-            record.msg, record.args = clean, ()
-        return record
-
-    logging.setLogRecordFactory(redacted)
-
-
-def redact_text(text: str, secrets: Iterable[str] | None = None, replacement: str = REDACTED) -> str:
-    """``text`` with every known secret value replaced (for files written as text, not JSON)."""
-    for s in secret_values() if secrets is None else secrets:
-        if s:
-            text = text.replace(s, replacement)
-    return text
-
-
-_SECRET_KEY_IN_JSON = re.compile("|".join(f'"{re.escape(k)}":' for k in sorted(_SECRET_KEYS)), re.IGNORECASE)
 
 
 def scrubbed_json(data: Any, secrets: Iterable[str] | None = None, indent: int | None = None) -> str:
@@ -253,31 +192,9 @@ def scrubbed_json(data: Any, secrets: Iterable[str] | None = None, indent: int |
     options: dict[str, Any] = {"indent": indent, "default": _json_default,
                                "separators": None if indent is not None else (",", ":")}
     text = json.dumps(data, **options)
-    if _SECRET_KEY_IN_JSON.search(text) or any(json.dumps(s)[1:-1] in text for s in values):
+    if may_hold_secrets(text, values):
         text = json.dumps(scrub(data, values), **options)
     return text
-
-
-def scrub(data: Any, secrets: Iterable[str] | None = None) -> Any:
-    """A copy of ``data`` with credential-looking keys and known secret values redacted."""
-    values = [s for s in (secret_values() if secrets is None else secrets) if s]
-
-    def walk(x: Any) -> Any:
-        if isinstance(x, dict):
-            return {
-                k: (REDACTED if isinstance(k, str) and k.lower() in _SECRET_KEYS and v not in (None, "")
-                    else walk(v))
-                for k, v in x.items()
-            }
-        if isinstance(x, (list, tuple)):
-            return [walk(v) for v in x]
-        if isinstance(x, str) and values:
-            for s in values:
-                if s in x:
-                    x = x.replace(s, REDACTED)
-        return x
-
-    return walk(data)
 
 
 def provenance() -> dict[str, Any]:
@@ -443,7 +360,8 @@ class EpisodeArtifacts:
     # request_files); request_files.read_requests gives them back as sent.
     def request(self, index: int, request: Any) -> None:
         self._check()
-        data = request.to_json(blob_dir=self.blobs, stored=self._blobs)
+        write_blobs(request.images(), self.blobs, self._blobs)
+        data = request.to_json()
         stored = compact(self._last_request, data)
         atomic_write_json(self.dir / "requests" / f"{index:04d}.json", stored, durable=False, indent=None,
                           secrets=self._secrets)

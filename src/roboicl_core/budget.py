@@ -11,7 +11,7 @@ resumes the run directory: finished episodes (including those a budget ended) ar
 Cost is ``Usage.cost_usd``, which the litellm backend fills from litellm's price map; calls without
 a known price add nothing to it, so for such models only ``max_calls`` and ``max_input_tokens`` bind.
 A provider's usage figures are not taken on trust: the backend counts invalid ones (negative, NaN,
-absurdly large) conservatively (see ``roboicl_litellm.usage``), and here an episode cost that is not
+absurdly large) conservatively (see ``provider_kit.usage``), and here an episode cost that is not
 a number counts as reached, while a recorded row's cost that is negative or not a number counts 0
 (as an unknown price does), so no row can lower the run's total.
 """

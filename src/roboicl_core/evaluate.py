@@ -337,7 +337,7 @@ class EpisodeRunner:
 
     def run(self, task: TaskSpec, layout: int) -> dict[str, Any]:
         """One episode, its files written to the run directory; returns its ``results.jsonl`` row."""
-        from .providers import prefix_is_stable
+        from .requests import prefix_is_stable
 
         settings = self.settings
         self.prepare()

@@ -32,7 +32,7 @@ class RedactSecrets(Callback):
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         from omegaconf import OmegaConf
 
-        from .artifacts import config_secrets, redact_text, register_secrets
+        from .secrets import config_secrets, redact_text, register_secrets
 
         data = cast(dict[str, Any], OmegaConf.to_container(config, resolve=False))  # a DictConfig gives a dict
         data.pop("hydra", None)

@@ -92,8 +92,8 @@ def _start_worker(settings: RunSettings, secrets: Sequence[str], make_runner: Ca
                   cpus: str = "", driver: int | None = None) -> None:
     """Worker set-up: tied to the driver's life (``driver``: its PID), the driver's secrets are
     redacted here too, the worker's share of the cores is declared (``cpus``); the runner is built lazily."""
-    from .artifacts import install_log_redaction, register_secrets
     from .cpus import declare_share
+    from .secrets import install_log_redaction, register_secrets
 
     if driver is not None:
         _die_with(driver)
@@ -140,8 +140,8 @@ def run_in_workers(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]],
     ``finished`` may raise (the run budget): nothing more starts, episodes in flight are still
     recorded, then the first error is raised.
     """
-    from .artifacts import secret_values
     from .cpus import share_among
+    from .secrets import secret_values
 
     workers = min(settings.concurrency, len(todo))
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,

@@ -79,8 +79,8 @@ class EpisodeActor:
 
     def __init__(self, settings: RunSettings, make_runner: Callable[[RunSettings], Any], trains: dict[str, Any],
                  secrets: Sequence[str], limit: Any = None) -> None:
-        from .artifacts import install_log_redaction, register_secrets
         from .cpus import declare_share
+        from .secrets import install_log_redaction, register_secrets
 
         declare_share(settings.executor_options.get("num_cpus", 1))  # what Ray reserved for this actor
         register_secrets(secrets)
@@ -157,8 +157,8 @@ def run_on_ray(settings: RunSettings, todo: Sequence[tuple[TaskSpec, int]], trai
     import ray
     from ray.exceptions import RayActorError
 
-    from .artifacts import secret_values
     from .parallel import schedule
+    from .secrets import secret_values
 
     options = settings.executor_options
     address = options.get("address", "auto")

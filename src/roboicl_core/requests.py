@@ -20,16 +20,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .artifacts import atomic_write_bytes
 from .contracts import MemorySelector
 from .demos import TrainBlock, TrainBundle, TrainObservation
 from .grammar import (
@@ -143,7 +140,7 @@ def message_tokens(message: Message, image_cost: int | None = None) -> int:
 
 @dataclass
 class Request:
-    """One provider-neutral model request (``providers`` turns it into a wire payload)."""
+    """One provider-neutral model request (``provider_kit`` turns it into a wire payload)."""
 
     instructions: str
     tool: dict[str, Any]
@@ -191,11 +188,9 @@ class Request:
         cacheable, total = self.token_estimate()
         return cacheable / total if total else 0.0
 
-    def to_json(self, blob_dir: str | os.PathLike[str] | None = None, stored: set[str] | None = None) -> dict[str, Any]:
-        """The request as JSON with images as ``{"sha256", "bytes"}``; blobs written once to ``blob_dir``
-        (``stored``: the blobs a caller already knows are there, see ``write_blobs``)."""
-        if blob_dir is not None:
-            write_blobs(self.images(), blob_dir, stored)
+    def to_json(self) -> dict[str, Any]:
+        """The request as JSON with images as ``{"sha256", "bytes"}`` (the run directory stores each
+        image once, as a content-addressed blob: ``artifacts.write_blobs``)."""
         return {
             "format": "roboicl.request.v1",
             "step": self.step,
@@ -211,27 +206,43 @@ class Request:
         }
 
 
-def write_blobs(images: Sequence[ImagePart], blob_dir: str | os.PathLike[str], stored: set[str] | None = None) -> int:
-    """Write each image as ``<sha256>.jpg`` unless present (atomic rename); returns files written.
+# --------------------------------------------------------------------------------------------------
+# Prefix stability (what a provider's prompt cache depends on)
+# --------------------------------------------------------------------------------------------------
 
-    ``stored`` (updated in place) names blobs known to be in ``blob_dir`` already, so a caller that
-    writes every request of an episode checks the disk once per image, not once per request.
-    """
-    root = Path(blob_dir)
-    root.mkdir(parents=True, exist_ok=True)
-    written = 0
-    seen: set[str] = set() if stored is None else stored
-    for img in images:
-        if img.sha256 in seen:
+
+@dataclass(frozen=True)
+class PrefixReport:
+    """Whether the next request repeats the previous one byte for byte up to its last cache mark."""
+
+    stable: bool
+    compared: int
+    """Messages compared (``prev.stable_length``)."""
+    first_difference: int | None = None
+    """Index of the first differing message (``-1``: instructions, tool or prefix hash)."""
+    detail: str = ""
+
+    def __bool__(self) -> bool:
+        return self.stable
+
+
+def prefix_is_stable(prev_request: Request, next_request: Request) -> PrefixReport:
+    """Compare two consecutive requests' serialised messages up to the earlier one's last mark."""
+    prev, nxt = prev_request, next_request
+    if prev.instructions != nxt.instructions or prev.tool != nxt.tool:
+        return PrefixReport(False, 0, -1, "instructions or tool changed")
+    if prev.stable_prefix_hash != nxt.stable_prefix_hash:
+        return PrefixReport(False, 0, -1, "stable prefix hash changed")
+    n = prev.stable_length
+    if len(nxt.messages) < n:
+        return PrefixReport(False, n, len(nxt.messages), f"next request has {len(nxt.messages)} messages, fewer than {n}")
+    for i in range(n):
+        a, b = prev.messages[i], nxt.messages[i]
+        if a is b:
             continue
-        path = root / f"{img.sha256}.jpg"
-        if path.exists():
-            seen.add(img.sha256)
-            continue
-        atomic_write_bytes(path, img.jpeg, durable=False)
-        seen.add(img.sha256)
-        written += 1
-    return written
+        if message_bytes(a) != message_bytes(b):
+            return PrefixReport(False, n, i, f"message {i} differs ({type(a).__name__} vs {type(b).__name__})")
+    return PrefixReport(True, n, None, f"{n} messages identical")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -585,6 +596,6 @@ class RequestBuilder:
 
 
 __all__ = [
-    "ImageBudgetError", "check_image_budget", "Request", "RequestBuilder", "image_tokens", "message_bytes",
-    "message_json", "message_tokens", "write_blobs",
+    "ImageBudgetError", "check_image_budget", "PrefixReport", "Request", "RequestBuilder", "prefix_is_stable",
+    "image_tokens", "message_bytes", "message_json", "message_tokens",
 ]

@@ -5,8 +5,9 @@ tracking residuals, controller events, the plan note and the next segment's rows
 and the answer is forced into a JSON schema ``{approve, probability, reason}``. The gate approves
 only when the model approves *and* its probability reaches ``threshold``.
 
-Transport retries, fault classification and usage normalisation are the litellm plugin's
-(``roboicl_litellm.faults`` / ``.usage``). A gate that cannot answer (provider down after retries,
+Transport retries, fault classification, reply reading and usage normalisation are the core's
+provider kit (``roboicl_core.provider_kit``); litellm itself comes from the litellm plugin
+(``load_litellm``, ``missing_keys``). A gate that cannot answer (provider down after retries,
 an answer that breaks the schema) rejects: a replan is always a safe fallback, and the reason is
 recorded in the vote. Configuration mistakes (no model, missing key, bad option) fail at
 construction, before any episode.
@@ -21,12 +22,18 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from roboicl_core.contracts import GateContext
-from roboicl_core.options import option_names
-from roboicl_core.providers import strict_schema
+from roboicl_core.provider_kit import (
+    ProviderConfigError,
+    ProviderError,
+    RetryPolicy,
+    answer_text,
+    call_with_retries,
+    failed_usage,
+    normalise_usage,
+    strict_schema,
+)
 from roboicl_core.types import GateJudgment, Usage
-from roboicl_litellm.backend import NO_KEY_PROVIDERS, load_litellm
-from roboicl_litellm.faults import ProviderConfigError, ProviderError, RetryPolicy, call_with_retries
-from roboicl_litellm.usage import failed_usage, normalise_usage
+from roboicl_litellm.backend import load_litellm, missing_keys
 
 from .facts import question_facts
 from .rules import GateConfigError, JevGate, check_threshold
@@ -75,19 +82,24 @@ def judgment_from_text(text: str) -> tuple[bool, float, str] | str:
     return approve, float(p), str(reason)
 
 
-def _answer_text(dump: Mapping[str, Any]) -> str | None:
-    choices = dump.get("choices") or []
-    if not choices:
-        return None
-    message = (choices[0] or {}).get("message") or {}
-    content = message.get("content")
-    if isinstance(content, list):  # some providers return content parts
-        content = "".join(str(p.get("text", "")) for p in content if isinstance(p, Mapping))
-    return content if isinstance(content, str) else None
-
-
 class JevLLMGate:
-    """A litellm text model as the reuse judge (``gate.model=<litellm model string>``)."""
+    """A litellm text model as the reuse judge (``gate.model=<litellm model string>``).
+
+    Options:
+        model: litellm model string (openai/..., anthropic/..., ollama_chat/...)
+        threshold: approve only when the model approves with at least this probability
+        api_base: e.g. http://localhost:11434 for Ollama
+        api_key_env: read the key from this variable instead of the provider's usual one
+        api_key: a literal key, for local servers only
+        response_format: json_schema | json_object (providers without structured outputs)
+        temperature: null: the provider's default
+        max_output_tokens: most tokens of the judgment
+        timeout_s: per attempt; a gate that cannot answer rejects (a normal replan)
+        max_attempts: requests per judgment
+        prefilter: true: skip the call when a rule-based hard condition already fails
+        drop_params: true: drop parameters a provider does not support instead of failing
+        extra_params: more provider parameters, passed to litellm as they are
+    """
 
     name = "jev_llm"
 
@@ -108,13 +120,7 @@ class JevLLMGate:
         drop_params: bool = False,
         extra_params: Mapping[str, Any] | None = None,
         sleep: Callable[[float], None] = time.sleep,
-        **unknown: Any,
     ) -> None:
-        if unknown:
-            raise GateConfigError(
-                f"unknown gate option(s) {', '.join(sorted(unknown))} for gate=jev_llm; known: "
-                f"{option_names(type(self))}."
-            )
         if not model:
             raise GateConfigError(
                 "gate=jev_llm needs a litellm text model; set gate.model (e.g. gate.model=openai/gpt-4.1-nano "
@@ -169,15 +175,8 @@ class JevLLMGate:
                     "gate.api_key_env at the variable holding the key."
                 )
             return value
-        if self.provider in NO_KEY_PROVIDERS:
-            return None
-        try:
-            check = load_litellm().validate_environment(self.model)
-        except Exception:  # noqa: BLE001 - unknown to litellm's checker: let the first call decide
-            return None
-        missing = [k for k in check.get("missing_keys") or []
-                   if not (self.api_base and k.upper().endswith("_API_BASE"))]
-        if check.get("keys_in_environment") or not missing:
+        missing = missing_keys(self.model, self.provider, self.api_base)
+        if not missing:
             return None
         raise GateConfigError(
             f"gate.model={self.model} needs {' or '.join(missing)} in the environment and it is not set; "
@@ -240,7 +239,7 @@ class JevLLMGate:
         latency = time.perf_counter() - t0
         dump = response.model_dump() if hasattr(response, "model_dump") else dict(response)
         usage: Usage = normalise_usage(dump.get("usage"), latency_s=latency, failed_attempts=attempts.failed)
-        text = _answer_text(dump)
+        text = answer_text(dump)
         answer = judgment_from_text(text) if text is not None else "gate answer held no text"
         if isinstance(answer, str):
             return GateJudgment(approve=False, probability=0.0, reason=answer, usage=usage)

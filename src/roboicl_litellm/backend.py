@@ -1,6 +1,8 @@
 """``model=litellm``: any litellm model string as the policy, through one ``act`` tool (not forced for thinking Claude).
 
-The request is rendered by ``roboicl_core.providers`` (this module never builds wire JSON itself):
+The request is rendered, the reply parsed, faults classified and retried and usage normalised by the
+core's provider kit (``roboicl_core.provider_kit``); this module holds what is litellm's own: the
+import, the provider quirks it maps, the key check and the reply screen. Wire formats:
 
 * ``api_mode=chat`` (default): OpenAI Chat Completions, which litellm translates for every provider.
   Anthropic-family models get ``cache_control`` on the marked text blocks (litellm passes it through
@@ -14,20 +16,20 @@ The request is rendered by ``roboicl_core.providers`` (this module never builds 
 With ``reasoning_effort`` set, each call's reasoning is replayed with that call (thinking blocks,
 reasoning items, Gemini thought signatures in the call id), the demonstrations end as a finished
 assistant turn, and an Anthropic-family model gets the tool offered rather than forced (see
-``roboicl_core.providers``); options Anthropic refuses with thinking (a temperature other than 1,
+``roboicl_core.provider_kit.wire``); options Anthropic refuses with thinking (a temperature other than 1,
 ``max_output_tokens`` at or below the thinking budget) are refused when the model is made.
 
 The reply must hold exactly one ``act`` call whose arguments are a JSON object; anything else is a
 ``ModelReply`` with ``call=None`` and a reason the model reads in its next request. Transport faults
-are retried by :mod:`.faults`; when no reply can be had, :class:`~.faults.ProviderError` is raised
+are retried by the kit (``provider_kit.retries``); when no reply can be had, ``ProviderError`` is raised
 and the run stops (finished episodes stay on disk; rerunning resumes).
 
-``model.timeout_s`` is a wall-clock deadline for each attempt (:func:`.faults.within_deadline`), not
+``model.timeout_s`` is a wall-clock deadline for each attempt (``provider_kit.within_deadline``), not
 only the SDK's per-read timeout, which a server trickling its reply never trips.
 
-Usage is normalised by :mod:`.usage` and kept in the reply, never fed to the model; figures no
-provider should report (negative, NaN, a string, 10^15 tokens) are counted conservatively and named
-in the usage's note, and the reply is kept (see :mod:`.usage`). ``latency_s`` is
+Usage is normalised by the kit (``provider_kit.usage``) and kept in the reply, never fed to the model;
+figures no provider should report (negative, NaN, a string, 10^15 tokens) are counted conservatively
+and named in the usage's note, and the reply is kept. ``latency_s`` is
 the decision's wall time, failed attempts and back-off included. ``raw`` holds the provider response
 as JSON (litellm keeps headers out of it; keys never enter it) plus the faults of failed attempts.
 """
@@ -35,7 +37,6 @@ as JSON (litellm keeps headers out of it; keys never enter it) plus the faults o
 from __future__ import annotations
 
 import contextvars
-import hashlib
 import json
 import os
 import time
@@ -43,10 +44,26 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from roboicl_core.contracts import EpisodeInfo
-from roboicl_core.types import ActCall, ModelReply
-
-from .faults import ProviderConfigError, ProviderError, RetryPolicy, call_with_retries
-from .usage import Fallback, Invalid, failed_usage, normalise_usage, screen_reply
+from roboicl_core.provider_kit import (
+    UNDECODABLE_ARGUMENTS,
+    Fallback,
+    Invalid,
+    ProviderConfigError,
+    ProviderError,
+    RetryPolicy,
+    call_with_retries,
+    failed_usage,
+    normalise_usage,
+    parse_chat_reply,
+    parse_responses_reply,
+    prompt_cache_key,
+    response_json,
+    screen_reply,
+    snippet,
+    to_chat_completions,
+    to_responses,
+)
+from roboicl_core.types import ModelReply
 
 API_MODES = ("chat", "responses")
 REASONING_EFFORTS = ("minimal", "low", "medium", "high", "xhigh", "max")
@@ -84,7 +101,7 @@ def load_litellm() -> Any:
 
 
 def _screen_replies() -> None:
-    """Pass each JSON reply of an attempt through :func:`.usage.screen_reply` before litellm reads it.
+    """Pass each JSON reply of an attempt through the kit's ``screen_reply`` before litellm reads it.
 
     litellm rejects a reply whose usage holds NaN, infinity or a string (and the act in it is lost)
     and offers no hook before it parses one. Every synchronous provider path (the OpenAI SDK's
@@ -114,6 +131,23 @@ def _screen_replies() -> None:
     httpx.HTTPTransport.handle_request = handle_request  # type: ignore[method-assign]
 
 
+def missing_keys(model: str, provider: str, api_base: str | None = None) -> list[str]:
+    """The environment variables litellm says ``model`` needs and does not find.
+
+    None for a local server (``NO_KEY_PROVIDERS``), a key already set, a base URL given for a
+    ``*_API_BASE`` variable, or a model litellm's check does not know (the first call decides).
+    """
+    if provider in NO_KEY_PROVIDERS:
+        return []
+    try:
+        check = load_litellm().validate_environment(model)
+    except Exception:  # noqa: BLE001 - unknown to litellm's checker: let the first call decide
+        return []
+    if check.get("keys_in_environment"):
+        return []
+    return [k for k in check.get("missing_keys") or [] if not (api_base and k.upper().endswith("_API_BASE"))]
+
+
 def _openai_breakpoints(provider: str, model: str) -> bool:
     """OpenAI models that take per-block cache breakpoints (``gpt-5.6`` and later)."""
     name = model.rsplit("/", 1)[-1]
@@ -130,25 +164,25 @@ def _anthropic_family(provider: str, model: str) -> bool:
     )
 
 
-def _dump(obj: Any) -> Any:
-    """A litellm response object as plain JSON-able data."""
-    if hasattr(obj, "model_dump"):
-        try:
-            return obj.model_dump(mode="json", exclude_none=False)
-        except TypeError:
-            return obj.model_dump()
-    if isinstance(obj, Mapping):
-        return dict(obj)
-    return json.loads(json.dumps(obj, default=str))
-
-
-def _snippet(text: Any, limit: int = 160) -> str:
-    s = " ".join(str(text or "").split())
-    return s if len(s) <= limit else s[: limit - 1] + "…"
-
-
 class LiteLLMModel:
-    """A real VLM behind litellm. ``name`` is the litellm model string (``openai/gpt-4.1``, ...)."""
+    """A real VLM behind litellm. ``name`` is the litellm model string (``openai/gpt-4.1``, ...).
+
+    Options:
+        name: the litellm model string: openai/..., anthropic/..., gemini/..., ollama/..., hosted_vllm/... (+ api_base)
+        api_base: e.g. http://localhost:8000/v1 for vLLM, http://localhost:11434 for Ollama
+        api_mode: chat (Chat Completions, every provider) | responses (OpenAI Responses API)
+        reasoning_effort: null | minimal | low | medium | high | xhigh | max (provider permitting)
+        max_output_tokens: null: the provider's default
+        temperature: null: the provider's default (reasoning models accept no other)
+        timeout_s: wall-clock deadline of one attempt, whatever the server sends
+        max_attempts: requests per decision; 429/5xx/timeouts/dropped connections are retried
+        max_requests_per_minute: the run's provider budget, shared by all its workers (concurrency); the core enforces it
+        max_tokens_per_minute: input tokens per minute, likewise
+        api_key_env: read the key from this variable instead of the provider's usual one
+        api_key: a literal key, for local servers only (never commit a real one)
+        drop_params: true: drop parameters a provider does not support instead of failing
+        extra_params: more provider parameters, passed to litellm as they are
+    """
 
     name = "litellm"
     privileged = False
@@ -218,7 +252,7 @@ class LiteLLMModel:
             _, provider, _, _ = litellm.get_llm_provider(self.model_name, api_base=self.api_base)
         except Exception as exc:  # noqa: BLE001 - litellm raises several types for an unknown provider
             raise ProviderConfigError(
-                f"litellm does not know which provider serves model.name={self.model_name!r} ({_snippet(exc)}); "
+                f"litellm does not know which provider serves model.name={self.model_name!r} ({snippet(exc)}); "
                 "prefix it with the provider, e.g. openai/..., anthropic/..., gemini/..., ollama/..., "
                 "hosted_vllm/... (with model.api_base)."
             ) from None
@@ -244,7 +278,7 @@ class LiteLLMModel:
     def _resolve_key(self, api_key: str | None, api_key_env: str | None) -> str | None:
         """The key to send (``None``: let litellm read the provider's usual variable); fails early."""
         if api_key:
-            from roboicl_core.artifacts import register_secrets
+            from roboicl_core.secrets import register_secrets
 
             register_secrets([str(api_key)])  # redacted from files and error messages like env keys
             return str(api_key)
@@ -256,17 +290,7 @@ class LiteLLMModel:
                     f"(export {api_key_env}=...) or point model.api_key_env at the variable holding the key."
                 )
             return value
-        if self.provider in NO_KEY_PROVIDERS:
-            return None
-        litellm = load_litellm()
-        try:
-            check = litellm.validate_environment(self.model_name)
-        except Exception:  # noqa: BLE001 - unknown to litellm's checker: let the first call decide
-            return None
-        if check.get("keys_in_environment"):
-            return None
-        missing = [k for k in check.get("missing_keys") or []
-                   if not (self.api_base and k.upper().endswith("_API_BASE"))]
+        missing = missing_keys(self.model_name, self.provider, self.api_base)
         if not missing:
             return None
         raise ProviderConfigError(
@@ -336,6 +360,7 @@ class LiteLLMModel:
 
     @property
     def label(self) -> str:
+        """The model as results and trackers name it: ``litellm:<model string>``."""
         return f"litellm:{self.model_name}"
 
     # ---- the contract ----------------------------------------------------------------------------
@@ -345,15 +370,13 @@ class LiteLLMModel:
         self._calls = 0
 
     def payload(self, request: Any) -> dict[str, Any]:
-        """The keyword arguments for litellm (wire payload from ``roboicl_core.providers``).
+        """The keyword arguments for litellm (wire payload from ``roboicl_core.provider_kit``).
 
         With reasoning on, TRAIN ends as a finished assistant turn (``close_train``) and an
         Anthropic-family model gets the tool offered, not forced, on both paths: Anthropic refuses
         a forced tool with extended thinking (a reply without the act call then comes back to the
         model as a zero-step notice).
         """
-        from roboicl_core import providers
-
         thinking = self.reasoning_effort is not None
         shape: dict[str, Any] = {"close_train": thinking, "force_tool": not (self.cache_control and thinking)}
         extra: dict[str, Any] = {}
@@ -368,7 +391,7 @@ class LiteLLMModel:
                 if self.provider in CACHE_KEY_PROVIDERS:
                     # store=false: reasoning can only be replayed if it comes back encrypted.
                     extra["include"] = ["reasoning.encrypted_content"]
-            body = providers.to_responses(request, self.model_name, cache_key=self.cache_key,
+            body = to_responses(request, self.model_name, cache_key=self.cache_key,
                                           cache_control=self.cache_control,
                                           cache_breakpoints=_openai_breakpoints(self.provider, self.model_name),
                                           **shape, **extra)
@@ -378,8 +401,8 @@ class LiteLLMModel:
             if self.reasoning_effort is not None:
                 extra["reasoning_effort"] = self.reasoning_effort
             if self.cache_key:
-                extra["prompt_cache_key"] = providers.prompt_cache_key(request)
-            body = providers.to_chat_completions(request, self.model_name, cache_control=self.cache_control,
+                extra["prompt_cache_key"] = prompt_cache_key(request)
+            body = to_chat_completions(request, self.model_name, cache_control=self.cache_control,
                                                  **shape, **extra)
             if not self.parallel_flag:
                 body.pop("parallel_tool_calls", None)
@@ -425,14 +448,14 @@ class LiteLLMModel:
             raise
         latency = time.perf_counter() - t0
         self._calls += 1
-        dump = _dump(response)
+        dump = response_json(response)
         hidden = getattr(response, "_hidden_params", None) or {}
         cost = hidden.get("response_cost") if isinstance(hidden, Mapping) else None
         if cost is None and isinstance(dump, Mapping):
             cost = (dump.get("usage") or {}).get("cost") if isinstance(dump.get("usage"), Mapping) else None
         fallback = Fallback(input_tokens=int(getattr(request, "estimated_tokens", 0) or 0),
                             output_tokens=self.output_limit or len(json.dumps(dump, default=str)),
-                            price=self._price)
+                            price=self._price, price_source="litellm")
         usage = normalise_usage(dump.get("usage") if isinstance(dump, Mapping) else None, latency_s=latency,
                                 cost_usd=cost, failed_attempts=attempts.failed, invalid=screened,
                                 fallback=fallback)
@@ -453,81 +476,4 @@ class LiteLLMModel:
         return ModelReply(call=call, usage=usage, error=error, raw=raw)
 
 
-# --------------------------------------------------------------------------------------------------
-# Reply parsing: exactly one act call with a JSON-object argument string, else a model-readable reason
-# --------------------------------------------------------------------------------------------------
-
-ACT = "act"
-ONE_CALL = "Answer with exactly one act tool call per turn."
-UNDECODABLE_ARGUMENTS = (
-    "the act call's arguments could not be decoded: they hold a number with thousands of digits or "
-    "lists nested thousands deep; actions is a flat list of rows of ordinary decimal numbers. " + ONE_CALL
-)
-
-
-def _check_call(name: Any, arguments: Any, count: int, text: str, cut_off: bool) -> str | None:
-    if count == 0:
-        if cut_off:
-            return ("the reply was cut off at the output-token limit before it held an act tool call; "
-                    f"keep reasoning shorter. {ONE_CALL}")
-        said = f' (it held text only: "{_snippet(text)}")' if text.strip() else ""
-        return f"the reply held no act tool call{said}. {ONE_CALL}"
-    if count > 1:
-        return f"the reply held {count} tool calls, so none was executed. {ONE_CALL}"
-    if name != ACT:
-        return f"the reply called a tool named {_snippet(name, 40)!r}; the only tool is act. {ONE_CALL}"
-    if not isinstance(arguments, str):
-        return "the act call carried no argument string; send one JSON object with actions and execution_note."
-    try:
-        value = json.loads(arguments)
-    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
-        detail = f"{exc.msg} at column {exc.colno}" if isinstance(exc, json.JSONDecodeError) else "unparsable"
-        more = " (it was cut off at the output-token limit)" if cut_off else ""
-        return (f"the act call's arguments are not valid JSON ({detail}){more}; send one JSON object "
-                '{"actions": [[...], ...], "execution_note": "..."}.')
-    if not isinstance(value, dict):
-        return (f"the act call's arguments are JSON {type(value).__name__}, not an object; send "
-                '{"actions": [[...], ...], "execution_note": "..."}.')
-    return None
-
-
-def parse_chat_reply(dump: Mapping[str, Any]) -> tuple[ActCall | None, str | None]:
-    """The act call of a Chat Completions reply (litellm's OpenAI-shaped form for every provider)."""
-    choices = dump.get("choices") or []
-    if not choices:
-        return None, f"the reply held no choices and no act tool call. {ONE_CALL}"
-    choice = choices[0] or {}
-    message = choice.get("message") or {}
-    calls = [c for c in (message.get("tool_calls") or []) if c]
-    cut_off = choice.get("finish_reason") == "length"
-    fn = (calls[0].get("function") or {}) if len(calls) == 1 else {}
-    error = _check_call(fn.get("name"), fn.get("arguments"), len(calls), str(message.get("content") or ""),
-                        cut_off)
-    if error:
-        return None, error
-    thinking = message.get("thinking_blocks") or (message.get("provider_specific_fields") or {}).get(
-        "thinking_blocks") or ()
-    call_id = calls[0].get("id") or "call_" + hashlib.sha256(fn["arguments"].encode()).hexdigest()[:16]
-    return ActCall(call_id=str(call_id), arguments=fn["arguments"],
-                   reasoning=tuple(dict(t) for t in thinking if isinstance(t, Mapping))), None
-
-
-def parse_responses_reply(dump: Mapping[str, Any]) -> tuple[ActCall | None, str | None]:
-    """The act call of a Responses reply; reasoning items ride along for replay."""
-    output = [o for o in (dump.get("output") or []) if isinstance(o, Mapping)]
-    calls = [o for o in output if o.get("type") == "function_call"]
-    text = " ".join(
-        str(c.get("text") or "")
-        for o in output if o.get("type") == "message"
-        for c in (o.get("content") or []) if isinstance(c, Mapping)
-    )
-    cut_off = dump.get("status") == "incomplete"
-    first = calls[0] if len(calls) == 1 else {}
-    error = _check_call(first.get("name"), first.get("arguments"), len(calls), text, cut_off)
-    if error:
-        return None, error
-    reasoning = tuple(
-        {k: v for k, v in o.items() if v is not None} for o in output if o.get("type") == "reasoning"
-    )
-    call_id = first.get("call_id") or first.get("id") or "call_0"
-    return ActCall(call_id=str(call_id), arguments=first["arguments"], reasoning=reasoning), None
+__all__ = ["LiteLLMModel", "NO_KEY_PROVIDERS", "load_litellm", "missing_keys"]

@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from roboicl_core.artifacts import redact_text
+from roboicl_core.secrets import redact_text
 
 #: The open W&B run of each run directory this process is logging, and its call count.
 _OPEN: dict[str, Any] = {}

@@ -1,6 +1,6 @@
 """Provider usage blocks → one ``roboicl_core.types.Usage``, with figures no provider should report caught.
 
-What each wire format reports (as litellm hands it back):
+What each wire format reports (as its API, or a gateway such as litellm, hands it back):
 
 * Chat Completions (OpenAI, Gemini, vLLM, and Anthropic translated by litellm): ``prompt_tokens``
   is the whole input, cached reads included; ``prompt_tokens_details.cached_tokens`` the cached
@@ -21,20 +21,21 @@ call. A provider that reports anything else is not believed, but its reply is ke
 What is counted instead errs high, so ``budget.max_input_tokens``, ``budget.max_cost_usd`` and
 ``budget.run_max_cost_usd`` still bind:
 
-* an invalid input count: the request's own estimate (``Request.estimated_tokens``), or what litellm
-  made of the block where that is larger;
+* an invalid input count: the request's own estimate (``Request.estimated_tokens``), or what the
+  backend made of the block where that is larger;
 * an invalid output count: the most the model could have written (``model.max_output_tokens``, else
-  litellm's output limit for the model, else one token per character of the reply);
+  the backend's output limit for the model, else one token per character of the reply);
 * an invalid cached, cache-write or reasoning count: 0 (no discount is claimed);
-* the cost, once any figure is invalid (the provider's own, or the one litellm derived from the
-  others): litellm's price for the counted input and output tokens, all input at the uncached rate;
-  unknown (``None``) where litellm has no price for the model, as for any unpriced call.
+* the cost, once any figure is invalid (the provider's own, or the one the backend derived from the
+  others): the backend's price (:class:`Fallback`) for the counted input and output tokens, all input
+  at the uncached rate; unknown (``None``) where it has no price for the model, as for any unpriced
+  call.
 
 ``Usage.note`` names the invalid figures and what was counted; it reaches the reply record
-(``replies/NNNN.json``), never the model. litellm itself rejects some invalid figures (NaN,
-infinity, a string or a fraction in Chat Completions, NaN in Anthropic Messages) and the reply with
-them, so :func:`screen_reply` reads the reply body before litellm does, sets each invalid figure to 0
-and reports it; :func:`normalise_usage` then counts those figures as above.
+(``replies/NNNN.json``), never the model. A client that parses the reply body may reject some
+invalid figures and the reply with them (litellm does: NaN, infinity, a string or a fraction in Chat
+Completions, NaN in Anthropic Messages), so :func:`screen_reply` can read the body first, set each
+invalid figure to 0 and report it; :func:`normalise_usage` then counts those figures as above.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from roboicl_core.types import Usage
+from ..types import Usage
 
 #: The most tokens one figure may count: five times the largest context window on offer.
 MAX_TOKENS = 10_000_000
@@ -93,7 +94,7 @@ def _screen_block(block: Any, where: str, found: list[Invalid]) -> Any:
 def screen_reply(body: bytes) -> tuple[bytes, list[Invalid]]:
     """A provider's JSON reply with every invalid usage figure set to 0, and the figures it had.
 
-    Anything that is not a JSON object comes back unchanged (litellm reports it as it always has).
+    Anything that is not a JSON object comes back unchanged (the client reports it as it always has).
     """
     try:
         data = json.loads(body)
@@ -128,6 +129,8 @@ class Fallback:
     """The most the model could have written."""
     price: Callable[[int, int], float | None] = _no_price
     """US dollars for (input, output) tokens at the uncached rate; ``None`` where unknown."""
+    price_source: str = "the backend"
+    """Whose price ``price`` is, as the usage note names it (``litellm``)."""
 
 
 #: Which ``Usage`` count an invalid figure stood for, by words in its path (first match wins).
@@ -226,8 +229,8 @@ def normalise_usage(usage: Mapping[str, Any] | None, *, latency_s: float = 0.0,
         price = fb.price(input_tokens, output)
         cost = float(price) if price is not None and valid_figure(price, cost=True) else None
         what = ", ".join(f"{path or 'usage'}={_shown(value)}" for path, value in bad)
-        priced = ("an unknown cost (litellm has no price for the model)" if cost is None
-                  else f"${cost:.6f} (litellm's price, all input uncached)")
+        priced = (f"an unknown cost ({fb.price_source} has no price for the model)" if cost is None
+                  else f"${cost:.6f} ({fb.price_source}'s price, all input uncached)")
         note = (f"invalid provider usage ({what}): counted as {input_tokens} input tokens "
                 f"({min(cached, input_tokens)} cached), {output} output tokens and {priced}")
     return Usage(

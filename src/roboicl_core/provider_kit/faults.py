@@ -1,42 +1,30 @@
-"""What went wrong with a provider call, whether to try again, and how long to wait.
+"""What went wrong with a provider call: the fault taxonomy every provider backend shares.
 
-Classification is by duck typing on what litellm raises (its exceptions subclass the ``openai``
-ones and carry ``status_code`` and the response headers), so this module imports neither.
+Classification is by duck typing on what provider SDKs raise: the exception's class names along
+its MRO and cause chain (the ``openai`` and ``anthropic`` SDKs, ``httpx``, and gateways such as
+litellm that subclass them), its ``status_code``, its response headers and its message, so this
+module imports none of them.
 
-Policy (the reference harness's retry rules): rate limits, 408/409, 5xx, timeouts, dropped connections and bodies that
-do not parse are transient and retried, waiting ``Retry-After`` (capped at 60 s) when the provider
-sends one, else ``min(2^(n-1), 8)`` s after the n-th failed attempt. Bad requests, authentication,
+Rate limits, 408/409, 5xx, timeouts, dropped connections and bodies that do not parse are transient
+(retryable, honouring ``Retry-After``; see :mod:`.retries`). Bad requests, authentication,
 content-policy refusals, an exhausted quota and unknown models are deterministic: sending the same
-request again cannot help, so they fail at once.
-
-An attempt has a wall-clock deadline (``model.timeout_s``) whatever the server does: the SDK's
-timeouts bound each read, so a provider that sends one byte every 0.2 s never trips them. The attempt
-runs on a worker thread that is abandoned at the deadline (see :func:`within_deadline`) and the
-attempt counts as a ``timeout``, retried like any other.
-
-Either way a call that does not produce a reply raises :class:`ProviderError`. The episode cannot
-continue without a model, so the error stops the run; finished episodes are already on disk and
-rerunning the same command resumes from the next one.
+request again cannot help. A call that produces no reply raises :class:`ProviderError`, a
+:class:`~roboicl_core.contracts.ModelUnavailableError`: the episode cannot continue without a model,
+so the error stops the run; finished episodes are already on disk and rerunning the same command
+resumes from the next one.
 """
 
 from __future__ import annotations
 
-import contextvars
 import email.utils
 import json
-import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, cast
 
-from roboicl_core.artifacts import redact_text
-from roboicl_core.contracts import ModelUnavailableError
-
-T = TypeVar("T")
-
-MAX_RETRY_AFTER_S = 60.0
-MAX_BACKOFF_S = 8.0
+from ..contracts import ModelUnavailableError
+from ..secrets import redact_text
 
 # Substrings that turn a 429 (or any error) into a deterministic failure: money, not load.
 _QUOTA_MARKERS = ("insufficient_quota", "exceeded your current quota", "quota exceeded",
@@ -65,11 +53,11 @@ class ProviderError(ModelUnavailableError):
         self.status = status
         self.usage = usage
 
-    def __reduce__(self):  # keyword-only fields survive pickling (errors of worker processes)
+    def __reduce__(self) -> tuple[Any, ...]:  # keyword-only fields survive pickling (errors of worker processes)
         return (_rebuild_provider_error, (type(self), str(self), dict(self.__dict__)))
 
 
-def _rebuild_provider_error(cls: type, message: str, state: dict) -> ProviderError:
+def _rebuild_provider_error(cls: type[ProviderError], message: str, state: dict[str, Any]) -> ProviderError:
     error = cls.__new__(cls)
     Exception.__init__(error, message)
     error.__dict__.update(state)
@@ -152,10 +140,10 @@ def _headers(exc: BaseException) -> Mapping[str, str] | None:
     for attr in ("litellm_response_headers", "headers"):
         h = getattr(exc, attr, None)
         if h:
-            return h
+            return cast(Mapping[str, str], h)
     response = getattr(exc, "response", None)
     h = getattr(response, "headers", None)
-    return h or None
+    return cast(Mapping[str, str], h) if h else None
 
 
 def retry_after_seconds(headers: Mapping[str, str] | None, now: float | None = None) -> float | None:
@@ -239,105 +227,3 @@ def classify(exc: BaseException) -> Fault | None:
     if names & {"InternalServerError", "ServiceUnavailableError", "BadGatewayError", "APIError"}:
         return fault("server")
     return None
-
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """Bounded retries: at most ``max_attempts`` requests per decision."""
-
-    max_attempts: int = 3
-    max_retry_after_s: float = MAX_RETRY_AFTER_S
-    max_backoff_s: float = MAX_BACKOFF_S
-
-    def __post_init__(self) -> None:
-        if self.max_attempts < 1:
-            raise ProviderConfigError(f"model.max_attempts={self.max_attempts} is not valid; use 1 or more.")
-
-    def delay(self, failed_attempt: int, fault: Fault) -> float:
-        """Seconds to wait after the ``failed_attempt``-th failure (1-based)."""
-        if fault.retry_after_s is not None:
-            return min(fault.retry_after_s, self.max_retry_after_s)
-        return float(min(2 ** (failed_attempt - 1), self.max_backoff_s))
-
-
-@dataclass
-class Attempts:
-    """What happened on the way to a result: the faults seen and the time spent waiting."""
-
-    faults: list[Fault]
-    waited_s: float = 0.0
-
-    @property
-    def failed(self) -> int:
-        return len(self.faults)
-
-
-class AttemptTimeout(TimeoutError):
-    """An attempt that had not returned a reply by its deadline (classified as a ``timeout``)."""
-
-
-def within_deadline(fn: Callable[[], T], seconds: float) -> T:
-    """``fn()``, or :class:`AttemptTimeout` once it has run ``seconds`` without returning.
-
-    ``fn`` runs on a daemon thread in a copy of the caller's context. At the deadline the thread is
-    abandoned, not stopped (Python cannot interrupt a blocking read): it ends by itself when the
-    transfer does or the server falls silent for a read timeout, and its result is dropped.
-    """
-    done = threading.Event()
-    outcome: list[tuple[bool, Any]] = []
-    context = contextvars.copy_context()
-
-    def attempt() -> None:
-        try:
-            outcome.append((True, context.run(fn)))
-        except BaseException as exc:  # noqa: BLE001 - handed to the caller, who re-raises it
-            outcome.append((False, exc))
-        finally:
-            done.set()
-
-    threading.Thread(target=attempt, name="roboicl-provider-attempt", daemon=True).start()
-    if not done.wait(seconds):
-        raise AttemptTimeout(f"no complete reply within {seconds:g} s (model.timeout_s)")
-    ok, value = outcome[0]
-    if ok:
-        return value  # type: ignore[no-any-return]
-    raise value
-
-
-def call_with_retries(fn: Callable[[], T], policy: RetryPolicy,
-                      sleep: Callable[[float], None] = time.sleep,
-                      describe: str = "the provider", deadline_s: float | None = None) -> tuple[T, Attempts]:
-    """``fn()`` under ``policy``; raises :class:`ProviderError` when it cannot produce a result.
-
-    With ``deadline_s``, each attempt that has not returned after that many seconds is abandoned
-    and counts as a ``timeout`` fault. Exceptions that are not provider failures (``classify``
-    gives ``None``) propagate unchanged: they are bugs, and retrying would hide them.
-    """
-    attempts = Attempts([])
-    for n in range(1, policy.max_attempts + 1):
-        try:
-            return (fn() if deadline_s is None else within_deadline(fn, deadline_s)), attempts
-        except Exception as exc:  # noqa: BLE001 - classified below, unknown ones re-raised
-            fault = classify(exc)
-            if fault is None:
-                raise
-            attempts.faults.append(fault)
-            if not fault.retryable:
-                raise ProviderError(
-                    f"{describe} refused the request ({fault.kind}"
-                    f"{f', HTTP {fault.status}' if fault.status else ''}): {fault.message}. "
-                    f"Not retried because sending it again cannot help: {FIXES.get(fault.kind, '')}.",
-                    kind=fault.kind, retryable=False, attempts=n, status=fault.status,
-                ) from exc
-            if n == policy.max_attempts:
-                raise ProviderError(
-                    f"{describe} failed {n} time(s) in a row (last: {fault.kind}"
-                    f"{f', HTTP {fault.status}' if fault.status else ''}: {fault.message}). "
-                    f"Finished episodes are saved; rerun the same command to resume, or raise "
-                    f"model.max_attempts / model.timeout_s.",
-                    kind=fault.kind, retryable=True, attempts=n, status=fault.status,
-                ) from exc
-            wait = policy.delay(n, fault)
-            attempts.waited_s += wait
-            sleep(wait)
-    raise AssertionError("unreachable")  # pragma: no cover

@@ -32,8 +32,6 @@ Where the wire differs from the neutral request (the grammar itself is unchanged
   schema with the keywords outside it dropped and a dropped ``maxLength`` stated in the property's
   description. The limit itself is unchanged: the instructions state it and validation enforces it.
 
-``prefix_is_stable`` checks the property the cache depends on: two consecutive requests share a
-byte-identical prefix up to the earlier request's last cache mark.
 """
 
 from __future__ import annotations
@@ -41,11 +39,10 @@ from __future__ import annotations
 import base64
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
-from .grammar import END_OF_REFERENCE, ImagePart, Message, TextPart, ToolCall, ToolResult, UserMessage
-from .requests import Request, message_bytes
+from ..grammar import END_OF_REFERENCE, ImagePart, Message, TextPart, ToolCall, ToolResult, UserMessage
+from ..requests import Request
 
 #: Anthropic accepts at most this many cache_control breakpoints per request.
 ANTHROPIC_MAX_BREAKPOINTS = 4
@@ -403,65 +400,15 @@ WIRE_FORMATS = {
     "anthropic": to_anthropic,
 }
 
-# --------------------------------------------------------------------------------------------------
-# Prefix stability and cache estimates
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PrefixReport:
-    """Whether the next request repeats the previous one byte for byte up to its last cache mark."""
-
-    stable: bool
-    compared: int
-    """Messages compared (``prev.stable_length``)."""
-    first_difference: int | None = None
-    """Index of the first differing message (``-1``: instructions, tool or prefix hash)."""
-    detail: str = ""
-
-    def __bool__(self) -> bool:
-        return self.stable
-
-
-def prefix_is_stable(prev_request: Request, next_request: Request) -> PrefixReport:
-    """Compare two consecutive requests' serialised messages up to the earlier one's last mark."""
-    prev, nxt = prev_request, next_request
-    if prev.instructions != nxt.instructions or prev.tool != nxt.tool:
-        return PrefixReport(False, 0, -1, "instructions or tool changed")
-    if prev.stable_prefix_hash != nxt.stable_prefix_hash:
-        return PrefixReport(False, 0, -1, "stable prefix hash changed")
-    n = prev.stable_length
-    if len(nxt.messages) < n:
-        return PrefixReport(False, n, len(nxt.messages), f"next request has {len(nxt.messages)} messages, fewer than {n}")
-    for i in range(n):
-        a, b = prev.messages[i], nxt.messages[i]
-        if a is b:
-            continue
-        if message_bytes(a) != message_bytes(b):
-            return PrefixReport(False, n, i, f"message {i} differs ({type(a).__name__} vs {type(b).__name__})")
-    return PrefixReport(True, n, None, f"{n} messages identical")
-
-
-def estimate_tokens(request: Request) -> int:
-    """Estimated input tokens: text bytes / 4 plus ``width·height/750`` per image."""
-    return request.token_estimate()[1]
-
-
-def cacheable_share(request: Request) -> float:
-    """Estimated share of input tokens inside the marked stable prefix (instructions and tool included)."""
-    return request.cacheable_share
-
 
 __all__ = [
     "ANTHROPIC_MAX_BREAKPOINTS",
-    "PrefixReport",
+    "DEFAULT_MAX_OUTPUT_TOKENS",
     "STRICT_KEYWORDS",
+    "THINKING_TYPES",
     "TRAIN_CLOSED",
     "WIRE_FORMATS",
-    "cacheable_share",
     "data_url",
-    "estimate_tokens",
-    "prefix_is_stable",
     "prompt_cache_key",
     "strict_schema",
     "to_anthropic",
