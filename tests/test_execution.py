@@ -382,10 +382,10 @@ def test_continuity_rejection_at_index_k_executes_exactly_k(arm):
     assert r.executed_steps == k and r.end_step == k and arm.step == k
     assert result.observation.step == k
     (event,) = r.controller_events
-    assert event["type"] == "action_rejected_ik_continuity"
-    assert event["rejected_action_executed"] is False
-    assert event["action_index"] == k and event["discarded_commands"] == H - k
-    (v,) = event["violations"]
+    assert event.type == "action_rejected_ik_continuity"
+    assert event.rejected_action_executed is False
+    assert event.action_index == k and event.discarded_commands == H - k
+    (v,) = event.violations
     assert v["arm"] == "arm" and v["joint"] in JOINTS and v["error"] == "joint_target_jump"
     assert v["max_current_delta_rad"] > 0.15 and v["limit_rad"] == 0.15
     # The receipt says what would pass: the row scaled by largest_admissible_scale executes, a
@@ -420,9 +420,9 @@ def test_rejection_at_row_zero_is_a_zero_step_receipt(arm, monkeypatch):
     assert (r.start_step, r.end_step, r.executed_steps, r.dispatched_steps) == (40, 40, 0, H)
     assert r.ledger_sha256 == hashlib.sha256(b"[]").hexdigest()
     assert r.last_submitted_command == {} and r.latest_tracking == {}
-    (v,) = r.controller_events[0]["violations"]
+    (v,) = r.controller_events[0].violations
     assert v["joint"] == "j3" and 0.2 < v["max_current_delta_rad"] < 0.4
-    assert r.controller_events[0]["discarded_commands"] == H
+    assert r.controller_events[0].discarded_commands == H
     assert arm.step == 0 and result.observation.step == 40
     assert r.to_json()["executed_prediction_indices_inclusive"] == []
 
@@ -441,7 +441,7 @@ def test_continuity_is_checked_against_the_previous_target_too():
     arm.solve_ik = alternating
     result = Executor(arm, arm.spec, H, tracking_guard=False).execute(chunk(moving_rows()), arm.observe(False))
     assert result.receipt.executed_steps == 1 and result.rejected
-    (v,) = result.receipt.controller_events[0]["violations"]
+    (v,) = result.receipt.controller_events[0].violations
     assert v["joint"] == "j2"
     assert v["max_current_delta_rad"] == pytest.approx(0.1, abs=1e-3)
     assert v["max_previous_delta_rad"] == pytest.approx(0.2, abs=1e-9)
@@ -455,9 +455,9 @@ def test_ik_failure_is_a_rejection_not_a_crash(arm):
     result = Executor(arm, arm.spec, H).execute(chunk(rows), arm.observe(False))
     assert result.rejected and result.receipt.executed_steps == 1
     (event,) = result.receipt.controller_events
-    assert event["type"] == "action_rejected_unreachable" and event["action_index"] == 1
-    assert event["discarded_commands"] == H - 1
-    (v,) = event["violations"]
+    assert event.type == "action_rejected_unreachable" and event.action_index == 1
+    assert event.discarded_commands == H - 1
+    (v,) = event.violations
     assert v["error"] == "target_unreachable" and v["position_error_m"] > 0.5
     # The receipt names the closest point the arm can reach, which is much nearer than the target.
     reach = np.array(v["nearest_reachable_position_m"])
@@ -469,7 +469,7 @@ def test_malformed_ik_candidate_is_rejected(arm, monkeypatch):
     monkeypatch.setattr(arm, "solve_ik", lambda t, s: {"arm": IKResult(np.zeros(3), True, 0, 0)})
     result = Executor(arm, arm.spec, H).execute(chunk(moving_rows()), arm.observe(False))
     assert result.receipt.executed_steps == 0
-    assert result.receipt.controller_events[0]["violations"][0]["error"] == "invalid_candidate"
+    assert result.receipt.controller_events[0].violations[0]["error"] == "invalid_candidate"
 
 
 def test_rejection_is_atomic_across_arms():
@@ -479,7 +479,7 @@ def test_rejection_is_atomic_across_arms():
     ex = Executor(dual, dual.spec, H)
     result = ex.execute(chunk(rows), dual.observe())
     assert result.receipt.executed_steps == 3 and dual.applied == 3
-    (v,) = result.receipt.controller_events[0]["violations"]
+    (v,) = result.receipt.controller_events[0].violations
     assert v["arm"] == "right"
     assert dual.left.gripper == 0.5 and dual.right.gripper == 0.5  # neither arm got row 3
     cmd = result.receipt.last_submitted_command
@@ -495,7 +495,7 @@ def test_tracking_guard_interrupts_after_two_consecutive_large_residuals():
     r = result.receipt
     assert result.interrupted and not result.rejected
     assert r.executed_steps == 3 and arm.step == 3
-    assert r.controller_events == [
+    assert [e.to_json() for e in r.controller_events] == [
         {
             "type": "chunk_interrupted_tracking_error",
             "discarded_commands": 2,
@@ -531,7 +531,7 @@ def test_veto_rejects_with_zero_steps(arm):
     result = Executor(arm, arm.spec, H, before_act=veto).execute(chunk(moving_rows()), obs)
     r = result.receipt
     assert result.rejected and r.executed_steps == 0 and r.dispatched_steps == 0 and arm.step == 0
-    assert r.controller_events == [
+    assert [e.to_json() for e in r.controller_events] == [
         {"type": "action_vetoed", "rejected_action_executed": False,
          "reason": "the gripper would hit the fixture"}
     ]
@@ -547,8 +547,8 @@ def test_workspace_box_rejects_targets_outside(arm):
     result = Executor(arm, spec, H).execute(chunk(moving_rows()), arm.observe(False))
     assert result.receipt.executed_steps == 2 and result.rejected
     event = result.receipt.controller_events[0]
-    assert event["type"] == "action_rejected_workspace" and event["action_index"] == 2
-    v = event["violations"][0]
+    assert event.type == "action_rejected_workspace" and event.action_index == 2
+    v = event.violations[0]
     assert v["error"] == "target_outside_workspace"
     # The nearest admissible target is the refused one clipped into the box.
     assert v["nearest_admissible_position_m"][0] == pytest.approx(x0 + 0.025, abs=1e-6)
@@ -563,8 +563,8 @@ def test_safety_hold_repeats_the_last_steps_targets_and_the_grippers(arm):
     result = ex.safety_hold(obs, reason="two corrections failed")
     r = result.receipt
     assert (r.start_step, r.end_step, r.executed_steps) == (H, H + 1, 1)
-    assert r.controller_events[0]["type"] == "local_safety_hold"
-    assert r.controller_events[0]["reason"] == "two corrections failed"
+    assert r.controller_events[0].type == "local_safety_hold"
+    assert r.controller_events[0].reason == "two corrections failed"
     (rec,) = result.steps
     # the arm is on its way to the last step's targets: the hold repeats them instead of chasing it
     assert np.array_equal(rec.joint_targets["arm"], moved.steps[-1].joint_targets["arm"])

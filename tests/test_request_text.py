@@ -372,7 +372,7 @@ def test_a_row_inside_both_bounds_can_exceed_the_joint_budget_and_the_text_says_
             receipt = Executor(bimanual, spec, 5).execute(ActionChunk(np.tile(row, (5, 1)), "both"), obs).receipt
             events = receipt.controller_events or []
             if receipt.executed_steps == 0 and events and events[0].type == "action_rejected_ik_continuity":
-                refused.append(events[0]["violations"][0])
+                refused.append(events[0].violations[0])
     assert refused and all(v["max_current_delta_rad"] > limit for v in refused), refused
 
 

@@ -90,9 +90,9 @@ def test_every_face_of_the_workspace_box_refuses_a_step_through_it(name):
                 r = result.receipt
                 assert result.rejected and r.executed_steps == 0, (name, arm.name, axis, side)
                 (event,) = r.controller_events
-                assert event["type"] == "action_rejected_workspace" and event["action_index"] == 0
-                assert event["rejected_action_executed"] is False and event["discarded_commands"] == H
-                (violation,) = event["violations"]
+                assert event.type == "action_rejected_workspace" and event.action_index == 0
+                assert event.rejected_action_executed is False and event.discarded_commands == H
+                (violation,) = event.violations
                 assert violation["arm"] == arm.name and violation["error"] == "target_outside_workspace"
                 refused += 1
     assert refused == 6 * len(spec.arms)
@@ -170,11 +170,11 @@ def test_continuity_guard_refuses_a_target_far_from_the_robot(robot):
     result = Executor(emb, emb.spec, H).execute(ActionChunk(rows, "hold"), stale)
     assert result.rejected and result.receipt.executed_steps == 0
     (event,) = result.receipt.controller_events
-    assert event["type"] == "action_rejected_ik_continuity" and event["action_index"] == 0
-    assert {v["error"] for v in event["violations"]} == {"joint_target_jump"}
+    assert event.type == "action_rejected_ik_continuity" and event.action_index == 0
+    assert {v["error"] for v in event.violations} == {"joint_target_jump"}
     # Even a zero increment from the stale pose jumps: no scale of the row passes.
-    assert [v["largest_admissible_scale"] for v in event["violations"]] == [0.0]
-    assert {v["arm"] for v in event["violations"]} == {arm.name}
+    assert [v["largest_admissible_scale"] for v in event.violations] == [0.0]
+    assert {v["arm"] for v in event.violations} == {arm.name}
     for name, q in emb.joint_state().items():
         np.testing.assert_array_equal(q, q0[name])
 

@@ -16,7 +16,7 @@ Conventions used throughout:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol, TypeAlias, runtime_checkable
 
@@ -313,12 +313,12 @@ class IKResult:
     """The tip pose at ``q`` (``[x, y, z, qw, qx, qy, qz]``): the closest the solve got to the target."""
 
 
-@dataclass(frozen=True, eq=False)
-class ControllerEvent(Mapping[str, Any]):
+@dataclass(frozen=True)
+class ControllerEvent:
     """One guard event of a LIVE receipt: a refused row, an interrupted chunk, a veto or a safety hold.
 
     A kind sets only its own fields (``None``: absent). ``to_json()`` is the object the model reads, the set fields in
-    field order; the event also reads as that object (a read-only mapping: ``event["type"]``, ``== {...}``).
+    field order.
     """
 
     type: str
@@ -338,15 +338,6 @@ class ControllerEvent(Mapping[str, Any]):
     def to_json(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         return {k: list(v) if k == "violations" else v for k, v in out.items() if v is not None}
-
-    def __getitem__(self, key: str) -> Any:
-        return self.to_json()[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.to_json())
-
-    def __len__(self) -> int:
-        return len(self.to_json())
 
 
 @dataclass
