@@ -47,9 +47,13 @@ def test_the_episode_page_draws_its_charts_filters_calls_and_seeks_the_video(run
 
     probe = page.with_name("probe.html")
     probe.write_text(page.read_text().replace("</body>", PROBE, 1))
-    dom, console = chromium(probe.as_uri(), tmp_path, "--dump-dom")
-    assert console == []
-    body = dict(re.findall(r'data-(\w+)="([^"]*)"', re.search(r"<body[^>]*>", dom).group(0)))
+    for _ in range(3):  # the video's metadata loads on real time, not the page's virtual time: on a busy
+        dom, console = chromium(probe.as_uri(), tmp_path, "--dump-dom")  # machine the dump may come first
+        assert console == []
+        body = dict(re.findall(r'data-(\w+)="([^"]*)"', re.search(r"<body[^>]*>", dom).group(0)))
+        if "seeked" in body:
+            break
+    assert "seeked" in body, body
     view = viewer.load_episode(run_dir, KEY)
     refused = sum(1 for c in view.calls if viewer.call_flags(c, view.arms)["group"] == "refused")
     assert body["cards"] == body["rows"] == str(refused) and body["count"] == f"{refused} of {len(view.calls)} shown"
