@@ -239,7 +239,7 @@ def test_calls_saved_accounting(arm):
         blocks_per_demo=12, layouts=(0,), seed=0, episodes=1, demo_store="", run_dir="", video=False,
         episode=EpisodeSettings(horizon=H, slots=5, image_cap=50, max_corrections=2, step_limit=2 * P, plan_rows=P),
     )
-    row = result_row(gated, settings, "k", "fp", False)
+    row = result_row(gated, settings, "k", "fp", False, model=ListModel.name)
     assert (row["model_calls"], row["reused_steps"], row["gate_calls"], row["gate_approvals"]) == (2, 20, 4, 4)
     assert row["plan_rows"] == P and row["gate_tokens_in"] == 12
 
@@ -329,7 +329,7 @@ def test_jev_options():
     assert make(gripper_change="allow").judge(ctx(grip_next=0.0)).approve
     assert make(min_remaining_rows=2).judge(ctx(remaining=3)).approve
     assert not make(threshold=0.999).judge(ctx(pos_err=0.01)).approve
-    with pytest.raises(ValueError, match="unknown gate option.*thresh"):
+    with pytest.raises(ValueError, match="gate=jev takes no option thresh"):
         make(thresh=0.5)
     with pytest.raises(ValueError, match="gate.threshold=2"):
         make(threshold=2)

@@ -41,7 +41,7 @@ ERROR = "the model broke at its first call"
 class RaisingModel:
     """A model backend with a bug: its first ``propose`` raises (an error, not a refusal)."""
 
-    name = "raising"
+    name = label = "raising"
 
     def start_episode(self, info: object) -> None:
         pass

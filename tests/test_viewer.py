@@ -39,7 +39,7 @@ class FlakyScripted:
     """The scripted expert, except that its 2nd reply breaks the per-step bound and its 3rd holds
     no tool call: the episode must turn both into zero-step receipts the viewer shows."""
 
-    name = "flaky-scripted"
+    name = label = "flaky-scripted"
     privileged = True
 
     def __init__(self) -> None:
@@ -77,11 +77,12 @@ def run_dir(tmp_path_factory) -> Path:
         arm.close()
     settings = RunSettings(
         command="run", embodiment="toy_arm", embodiment_options={}, tasks=(REACH_TASK,), model="scripted",
-        model_options={"name_override": "flaky-scripted"}, memory="anchored", memory_options={},
+        model_options={}, memory="anchored", memory_options={},
         gate="none", gate_options={}, shots=1, blocks_per_demo=2,
         episode=EpisodeSettings(horizon=2, slots=3, image_cap=50, max_corrections=2, step_limit=None),
         layouts=(LAYOUT,), seed=0, episodes=1, demo_store=str(root / "demos"), run_dir=str(root), video=True)
-    append_jsonl(root / "results.jsonl", result_row(result, settings, KEY, "test", privileged=True))
+    append_jsonl(root / "results.jsonl", result_row(result, settings, KEY, "test", privileged=True,
+                                                    model=FlakyScripted.label))
     write_reports(root)
     assert result.success and result.rejected_calls == 2  # the fixture is what the tests think it is
     return root

@@ -102,6 +102,10 @@ class ModelBackend(Protocol):
 
     name: str
 
+    @property
+    def label(self) -> str:
+        """What results and trackers call this model: ``litellm:openai/gpt-4.1``, or the plugin's name."""
+
     def start_episode(self, info: EpisodeInfo) -> None:
         """Called once before the first request of each episode."""
 

@@ -32,7 +32,7 @@ from .artifacts import (
     run_directory_lock,
 )
 from .budget import RunBudgetReached, run_cost
-from .contracts import Embodiment, EpisodeContext, MemorySelector, Privileged
+from .contracts import Embodiment, EpisodeContext, MemorySelector, ModelBackend, Privileged
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, run_episode
 from .horizon import resolve_horizon
@@ -116,8 +116,9 @@ def requested_settings(settings: RunSettings) -> dict[str, Any]:
 
 
 def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
-               privileged: bool, train: Any = None) -> dict[str, Any]:
-    """The episode's ``results.jsonl`` row: its outcome, accounting and :func:`resolved_settings`."""
+               privileged: bool, train: Any = None, *, model: str) -> dict[str, Any]:
+    """The episode's ``results.jsonl`` row: its outcome, accounting and :func:`resolved_settings`
+    (``model``: the model's own ``label``)."""
     usage = result.usage
     resolved = resolved_settings(result, settings, train)
     return {
@@ -130,7 +131,7 @@ def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
         "shots": settings.shots,
         "memory": settings.memory,
         "gate": settings.gate,
-        "model": settings.model_options.get("name_override") or _model_label(settings),
+        "model": model,
         "privileged": privileged,
         "score": result.score,
         "stages": result.stages,
@@ -172,7 +173,7 @@ def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
     }
 
 
-def write_run_settings(settings: RunSettings, rows: list[dict[str, Any]], fp: str) -> None:
+def write_run_settings(settings: RunSettings, rows: list[dict[str, Any]], fp: str, model: str) -> None:
     """``settings.json``: the run's knobs as requested and, per task run so far, as resolved (its rows).
 
     Reports and the sweep comparison read this file and the rows, never the configuration, so what
@@ -180,17 +181,12 @@ def write_run_settings(settings: RunSettings, rows: list[dict[str, Any]], fp: st
     """
     atomic_write_json(Path(settings.run_dir) / SETTINGS_JSON, {
         "fingerprint": fp, "embodiment": settings.embodiment,
-        "model": settings.model_options.get("name_override") or _model_label(settings),
+        "model": model,
         "memory": settings.memory, "gate": settings.gate, "shots": settings.shots, "seed": settings.seed,
         "layouts": list(settings.layouts), "task_names": [t.name for t in settings.tasks],
         "requested": requested_settings(settings),
         "tasks": task_settings(rows),
     })
-
-
-def _model_label(settings: RunSettings) -> str:
-    name = settings.model_options.get("name") if settings.model == "litellm" else None
-    return f"{settings.model}:{name}" if name else settings.model
 
 
 def build_train(settings: RunSettings, task: TaskSpec, spec: Any, horizon: int,
@@ -311,10 +307,16 @@ class EpisodeRunner:
         #: Called before every file an episode writes (a worker process sets ``parallel.orphan_check``).
         self.write_check: Callable[[], None] | None = None
 
-    def prepare(self) -> None:
-        """Build the model, the selector and the gate now (a missing key is refused before episodes)."""
+    @property
+    def model(self) -> ModelBackend:
+        """The model backend, built on first use."""
         if self._model is None:
             self._model = make_model(self.settings)
+        return cast(ModelBackend, self._model)
+
+    def prepare(self) -> None:
+        """Build the model, the selector and the gate now (a missing key is refused before episodes)."""
+        self._model = self.model
         if self._gate is None:
             self._gate = make_gate(self.settings)
         if self._selector is None:
@@ -350,7 +352,7 @@ class EpisodeRunner:
         plugins.hook().roboicl_episode_start(context=episode_context(settings, task, layout))
         try:
             result = run_episode(
-                self.embodiment, task, layout, settings.seed, self._model,
+                self.embodiment, task, layout, settings.seed, self.model,
                 cast(MemorySelector, self._selector),  # prepare() built it
                 settings.episode,
                 train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
@@ -359,7 +361,7 @@ class EpisodeRunner:
         finally:
             recorder.close()
         privileged = isinstance(self._model, Privileged) and bool(self._model.privileged)
-        return result_row(result, settings, key, self.fingerprint, privileged, train)
+        return result_row(result, settings, key, self.fingerprint, privileged, train, model=self.model.label)
 
     def close(self) -> None:
         if self.embodiment is not None:
@@ -384,7 +386,9 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
     rows = [r for r in recorded if r.get("fingerprint") == fp]
     done = {r["key"] for r in rows}
     atomic_write_json(run_dir / "provenance.json", provenance())
-    write_run_settings(settings, rows, fp)
+    runner = EpisodeRunner(settings, model, gate, progress)
+    label = runner.model.label  # settings.json names the model before its first episode
+    write_run_settings(settings, rows, fp, label)
     todo = [
         (task, layout)
         for task in settings.tasks
@@ -406,7 +410,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
     def finished(task: TaskSpec, layout: int, row: dict[str, Any], left: int) -> None:
         append_jsonl(results_path, row)
         rows.append(row)
-        write_run_settings(settings, rows, fp)
+        write_run_settings(settings, rows, fp, label)
         plugins.hook().roboicl_episode_end(context=episode_context(settings, task, layout), result=row)
         bar.update(1)
         bar.set_postfix(mean_score=f"{sum(r['score'] for r in rows) / len(rows):.1f}")
@@ -417,7 +421,6 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
                         "budget.max_calls and budget.max_input_tokens still apply.")
         check_run_budget(left)
 
-    runner = EpisodeRunner(settings, model, gate, progress)
     try:
         if remote or (settings.concurrency > 1 and len(todo) > 1):
             # TRAIN is recorded here, once per task: local workers only read the store, Ray actors

@@ -23,7 +23,6 @@ from typing import Any
 
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
-from roboicl_core.options import option_names
 from roboicl_core.types import ActCall, ModelReply, Usage
 
 _USAGE_FIELDS = {f.name for f in fields(Usage)}
@@ -60,15 +59,22 @@ def reply_from_record(record: dict[str, Any], source: str = "") -> ModelReply:
 
 
 class ReplayModel:
+    """Replay the replies an earlier run recorded, call by call, offline: ``model=replay model.run_dir=runs/...``.
+
+    Options:
+        run_dir: the earlier run directory (holds results.jsonl and episodes/)
+        strict_prefix: stop if a request's stable prefix differs from the recorded one
+    """
+
     name = "replay"
     privileged = False
 
-    def __init__(self, run_dir: str | None = None, strict_prefix: bool = True, **unknown: Any) -> None:
-        if unknown:
-            raise ReplayConfigError(
-                f"unknown model option(s) {', '.join(sorted(unknown))} for model=replay; known: "
-                f"{option_names(type(self))}."
-            )
+    @property
+    def label(self) -> str:
+        """The model as results name it: the plugin's name (no variants to tell apart)."""
+        return self.name
+
+    def __init__(self, run_dir: str | None = None, strict_prefix: bool = True) -> None:
         if not run_dir:
             raise ReplayConfigError(
                 "model=replay needs the run directory to replay; set model.run_dir=runs/<earlier run>."

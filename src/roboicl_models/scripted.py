@@ -26,8 +26,7 @@ import numpy as np
 
 from roboicl_core import hookimpl
 from roboicl_core.contracts import EpisodeInfo
-from roboicl_core.grammar import ToolResult
-from roboicl_core.options import option_names
+from roboicl_core.grammar import MAX_NOTE_CHARS, ToolResult
 from roboicl_core.prompt_cache import PrefixCacheEstimate
 from roboicl_core.types import ActCall, ModelReply, Usage
 
@@ -46,15 +45,27 @@ def _within_bound(steps: np.ndarray, bound: float) -> np.ndarray:
 
 
 class ScriptedModel:
+    """Offline default: the task's privileged scripted expert answering through the same act tool.
+
+    Options:
+        noise_m: std of the Gaussian translation noise per axis (metres)
+        drift_m: constant per-step translation bias (metres)
+        latency_s: simulated thinking time per call (sleep)
+        seed: seed of the noise
+        attentive: read receipts and correct as the instructions say (null: on when noise_m > 0)
+        noise_kind: where the noise enters: call (one aim error per chunk), target (each row's target), row (each increment)
+    """
+
     name = "scripted"
     privileged = True
 
+    @property
+    def label(self) -> str:
+        """The model as results name it: the plugin's name (no variants to tell apart)."""
+        return self.name
+
     def __init__(self, noise_m: float = 0.0, drift_m: float = 0.0, latency_s: float = 0.0,
-                 seed: int = 0, attentive: bool | None = None, noise_kind: str = "call",
-                 **unknown: object) -> None:
-        if unknown:
-            raise ValueError(f"unknown model option(s) {', '.join(sorted(unknown))} for model=scripted; known: "
-                             f"{option_names(type(self))}.")
+                 seed: int = 0, attentive: bool | None = None, noise_kind: str = "call") -> None:
         if noise_m < 0 or drift_m < 0 or latency_s < 0:
             raise ValueError("model.noise_m, model.drift_m and model.latency_s must be >= 0")
         if noise_kind not in NOISE_KINDS:
@@ -189,7 +200,7 @@ class ScriptedModel:
         if self.attentive:
             self._read(self._previous_receipt(request))
             rows = self._attend(rows)
-        note = str(getattr(self._expert, "note", "") or "scripted expert plan")[:400]
+        note = str(getattr(self._expert, "note", "") or "scripted expert plan")[:MAX_NOTE_CHARS]
         arguments = json.dumps(
             {"actions": np.round(rows, 6).tolist(), "execution_note": note}, separators=(",", ":")
         )

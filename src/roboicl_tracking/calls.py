@@ -82,18 +82,28 @@ def _one(values: Iterable[Any]) -> Any:
     return distinct[0] if len(distinct) == 1 else ",".join(map(str, distinct))
 
 
+def model_label(settings: Any) -> str | None:
+    """The model as the run names it (its own ``label``, in ``settings.json`` before the first episode
+    starts), else the model plugin's name."""
+    from roboicl_core.report import SETTINGS_JSON
+
+    try:
+        recorded = json.loads((Path(settings.run_dir) / SETTINGS_JSON).read_text(encoding="utf-8"))
+    except (OSError, ValueError, TypeError, AttributeError):
+        recorded = None
+    label = recorded.get("model") if isinstance(recorded, Mapping) else None
+    return str(label) if label else getattr(settings, "model", None)
+
+
 def run_params(settings: Any, rows: Iterable[Mapping[str, Any]] = ()) -> dict[str, Any]:
     """The run's params: what it was given, and what the results rows say it resolved."""
     rows = list(rows)
-    options = getattr(settings, "model_options", None) or {}
-    name = options.get("name")
-    label = options.get("name_override") or (f"{settings.model}:{name}" if name else getattr(settings, "model", None))
     params: dict[str, Any] = {
         "embodiment": getattr(settings, "embodiment", None),
         "tasks": ",".join(t.name for t in getattr(settings, "tasks", ()) or ()) or None,
         "layouts": ",".join(map(str, getattr(settings, "layouts", ()) or ())) or None,
         "seed": getattr(settings, "seed", None),
-        "model": _one(r.get("model") for r in rows) or label,
+        "model": _one(r.get("model") for r in rows) or model_label(settings),
         "model_backend": getattr(settings, "model", None),
         "memory": getattr(settings, "memory", None),
         "shots": getattr(settings, "shots", None),

@@ -9,7 +9,7 @@ from roboicl_core.types import ActCall, ModelReply, Usage
 class ListModel:
     """Answers request i with ``replies[i]`` (the last one repeats); ``None`` is a reply without a tool call."""
 
-    name = "list"
+    name = label = "list"
 
     def __init__(self, replies):
         self.replies = list(replies)
