@@ -205,7 +205,7 @@ def test_hydra_configs_select_the_embodiment_and_its_tasks(task):
     assert settings.embodiment == "bimanual"
     assert [t.name for t in settings.tasks] == [task or "pick_by_language"]
     factory = plugins.registry().get("embodiment", "bimanual")
-    assert factory is make_bimanual
+    assert factory.factory is make_bimanual  # handed out checked (options.Checked)
 
 
 def test_plugin_registers_without_importing_mujoco():

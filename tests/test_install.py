@@ -50,14 +50,19 @@ def test_non_editable_wheel_install_runs_the_cli(tmp_path):
 def test_every_config_group_folder_ships_in_the_wheel():
     import tomllib
 
+    from setuptools import find_namespace_packages
+
     project = tomllib.loads((REPO / "pyproject.toml").read_text())
     setuptools = project["tool"]["setuptools"]
-    conf = REPO / "src" / "roboicl_conf"
-    groups = {"roboicl_conf." + ".".join(p.relative_to(conf).parts) for p in conf.rglob("*")
+    find = setuptools["packages"]["find"]  # discovery, as setuptools runs it when it builds the wheel
+    found = set(find_namespace_packages(where=str(REPO / find["where"][0]), exclude=find["exclude"]))
+    src = REPO / "src"
+    groups = {".".join(p.relative_to(src).parts) for p in src.rglob("*")
               if p.is_dir() and any(p.glob("*.yaml"))}
-    assert "roboicl_conf.hydra.launcher" in groups
-    assert groups <= set(setuptools["packages"]), groups - set(setuptools["packages"])
-    assert groups <= set(setuptools["package-data"]), groups - set(setuptools["package-data"])
+    assert {"roboicl_conf.hydra.launcher", "roboicl_litellm.conf.budget"} <= groups
+    assert groups <= found, groups - found
+    assert "*.yaml" in setuptools["package-data"]["*"]
+    assert not any("__pycache__" in p or "egg-info" in p for p in found)
 
 
 def test_one_opencv_distribution_owns_cv2():

@@ -396,13 +396,19 @@ def test_api_key_env_override(litellm, monkeypatch, srv, request_):
     ({"max_output_tokens": 0}, "max_output_tokens"),
     ({"max_attempts": 0}, "max_attempts"),
     ({"timeout_s": 0}, "timeout_s"),
-    ({"temprature": 0.1}, "temprature"),
 ])
 def test_bad_options_fail_with_the_knob(litellm, kw, needle):
     from roboicl_litellm.backend import LiteLLMModel
 
     with pytest.raises(ProviderConfigError, match=needle):
         LiteLLMModel("openai/any", api_key="x", **kw)
+
+
+def test_an_unknown_option_is_refused_by_the_registered_factory(litellm):
+    from roboicl_core import plugins
+
+    with pytest.raises(ValueError, match="temprature"):
+        plugins.registry().get("model", "litellm")(name="openai/any", api_key="x", temprature=0.1)
 
 
 def test_model_string_is_required(litellm):

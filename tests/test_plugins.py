@@ -49,7 +49,11 @@ def test_third_party_plugin_is_discovered(third_party):
     info = {p.name: p for p in plugins.manager().info()}
     assert not info["example"].builtin
     assert info["example"].registers == {"memory": ["gripper_events"]}
-    assert "pkg://roboicl_example_plugin.conf" in plugins.config_searchpaths()
+    assert not any("roboicl_example_plugin" in p for p in plugins.config_searchpaths())  # no config files
+    from roboicl_core.config_nodes import node_for
+
+    assert node_for("memory", "gripper_events", reg.entries["memory"]["gripper_events"].obj) == {
+        "name": "gripper_events", "threshold": 0.5}  # its group option, made from the constructor
 
 
 def test_autoload_can_be_disabled(third_party, monkeypatch):

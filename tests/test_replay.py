@@ -127,11 +127,17 @@ def test_missing_request_record_needs_strict_off(recorded):
 @pytest.mark.parametrize("kw,needle", [
     ({}, "model.run_dir"),
     ({"run_dir": "/nonexistent/run"}, "holds no episodes/"),
-    ({"run_dir": ".", "strict": True}, "unknown model option"),
 ])
 def test_bad_config_fails_at_construction(kw, needle):
     with pytest.raises(ReplayConfigError, match=needle):
         ReplayModel(**kw)
+
+
+def test_an_unknown_option_is_refused_by_the_registered_factory():
+    from roboicl_core import plugins
+
+    with pytest.raises(ValueError, match="model=replay takes no option strict"):
+        plugins.registry().get("model", "replay")(run_dir=".", strict=True)
 
 
 def test_replay_registers_under_its_name():

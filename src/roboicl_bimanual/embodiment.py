@@ -202,7 +202,12 @@ class _Scene:
 
 
 class BimanualEmbodiment:
-    """Two ViperX 300s arms on a table; see ``SPEC`` for the action layout and cameras."""
+    """Two ViperX 300s arms on a table; see ``SPEC`` for the action layout and cameras.
+
+    Options:
+        render: false: observations without camera images (state only)
+        ik_iterations: most damped-least-squares iterations per control step (stops at 0.1 mm / 1 mrad)
+    """
 
     spec = SPEC
 

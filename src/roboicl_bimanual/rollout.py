@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roboicl_core.execution import Executor
+from roboicl_core.grammar import MAX_NOTE_CHARS
 from roboicl_core.types import ControllerEvent, InvalidActionReceipt, Progress, TaskSpec
 from roboicl_core.validation import parse_act
 
@@ -51,7 +52,7 @@ def run_expert(embodiment, task: TaskSpec, layout: int, *, horizon: int = 10, se
     while obs.step < limit and not embodiment.progress().success:
         rows = expert.plan(horizon)
         # The same JSON round trip a model's answer takes (6 decimals, as the scripted model sends).
-        arguments = json.dumps({"actions": np.round(rows, 6).tolist(), "execution_note": expert.note[:400]})
+        arguments = json.dumps({"actions": np.round(rows, 6).tolist(), "execution_note": expert.note[:MAX_NOTE_CHARS]})
         chunk = parse_act(arguments, spec, horizon, obs.step)
         if isinstance(chunk, InvalidActionReceipt):
             raise AssertionError(f"the expert produced an invalid chunk: {chunk.detail}")

@@ -10,11 +10,11 @@ defaults:
   - executor: local      # where episodes run: local (this machine) | ray (a Ray cluster)
   - context: null       # a (J, B) allocation preset, e.g. context=j12_b12
   - experiment: null    # a paper ablation, e.g. -m experiment=context_allocation
-  - optional budget: ${model}  # a model's own spending defaults (conf/budget/litellm.yaml), if any
+  - optional budget: ${model}  # a model plugin's own spending defaults (budget/<model>.yaml), if it ships one
 
 command: run            # run | record | export  (set by `python -m roboicl_core record ...`)
 
-task: null              # one task the embodiment registered (task=lift); null: its default (embodiment.default_task)
+task: null              # one task the embodiment registered (task=lift); null: the first one it registered
 
 tasks: null             # several tasks in one suite: tasks=all or tasks=[lift,stack] (overrides task)
 shots: 0                # K demonstrations in the TRAIN context
@@ -36,7 +36,7 @@ step_limit: null        # override the task's step limit T
 # Spending limits; null is unlimited. Episode limits are checked before each model call (an episode
 # that reaches one ends with its score as it stands, ended_by: budget); the run limit between episodes
 # (the run stops after the current one; rerun the same command with a higher limit to continue).
-# model=litellm sets finite defaults (conf/budget/litellm.yaml). Never part of the resume fingerprint.
+# model=litellm sets finite defaults (the litellm plugin's budget/litellm.yaml). Never part of the resume fingerprint.
 budget:
   max_calls: null                 # model calls per episode
   max_input_tokens: null          # input tokens per episode (cached included)

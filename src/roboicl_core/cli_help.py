@@ -166,9 +166,17 @@ def yaml_comments(text: str) -> dict[str, str]:
 
 
 def _comments(group: str, option: str) -> dict[str, str]:
+    """The line documenting each knob of ``group/option``: its YAML file's comments, if a plugin ships
+    one, else the ``Options:`` section of the registered factory's docstring (``config_nodes``)."""
     for path in _config_files(group, option):
         return yaml_comments(path.read_text())
-    return {}
+    from . import plugins
+    from .config_nodes import parameter_docs
+    from .plugins import CONFIG_GROUPS
+
+    kind = next((k for k, g in CONFIG_GROUPS.items() if g == group), group)
+    table = plugins.registry().entries.get(kind, {})
+    return parameter_docs(table[option].obj) if option in table else {}
 
 
 def _shown(value: Any) -> str:

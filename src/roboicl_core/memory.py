@@ -32,6 +32,12 @@ class GapListing:
     """The ``gap_chunks`` option every built-in selector takes (see the module docstring)."""
 
     def __init__(self, gap_chunks: int | None = None) -> None:
+        """Options:
+            gap_chunks: how many omitted chunks each <TRAJECTORY_GAP> lists one by one with its execution
+                note; null (the reference format): every one, so no note is lost (the gap text grows by
+                about 300 characters per omitted chunk); N keeps it flat in T: totals over all omitted
+                chunks plus the latest N with their notes
+        """
         if gap_chunks is not None and (isinstance(gap_chunks, bool) or not isinstance(gap_chunks, int)
                                        or gap_chunks < 0):
             raise ValueError(f"memory.gap_chunks={gap_chunks!r} is not valid; use a whole number >= 0 (the latest "
@@ -155,6 +161,10 @@ class AnchoredAppendSelector(GapListing):
     name = "anchored_append"
 
     def __init__(self, tail: int | None = None, gap_chunks: int | None = None) -> None:
+        """Options:
+            tail: interactions per tail before it compacts; null: B (memory_slots)
+            gap_chunks: omitted chunks each gap lists with their notes (the latest); null: every one
+        """
         super().__init__(gap_chunks)
         if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 1):
             raise ValueError(f"memory.tail={tail!r} is not valid; use a whole number >= 1 or null (= B)")

@@ -265,7 +265,7 @@ class Checked:
 
     @property
     def __doc__(self) -> str | None:  # type: ignore[override]
-        return _target(self.factory).__doc__
+        return inspect.getdoc(_target(self.factory))
 
     def __repr__(self) -> str:
         return f"Checked({self.kind}={self.name}: {self.factory!r})"

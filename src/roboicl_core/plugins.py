@@ -18,6 +18,7 @@ import pluggy
 
 from . import hookspecs
 from .contracts import Registrar
+from .options import Checked
 from .types import TaskSpec
 
 ENTRY_POINT_GROUP = "roboicl"
@@ -25,6 +26,9 @@ DISABLE_AUTOLOAD_ENV = "ROBOICL_DISABLE_PLUGIN_AUTOLOAD"
 DISTRIBUTION = "roboicl"
 
 KINDS = ("embodiment", "task", "model", "memory", "gate", "demo_source")
+
+#: The config group a kind's options are set under, where it is not the kind's name (``demos.path=...``).
+CONFIG_GROUPS = {"demo_source": "demos"}
 
 
 class UnknownPluginError(LookupError):
@@ -72,7 +76,9 @@ class Registry:
                 f"Pick one of those, or install the plugin that provides {name!r} "
                 f"(`python -m roboicl_core plugins` lists what is loaded)."
             )
-        return table[name].obj
+        obj = table[name].obj
+        # Every factory is handed out checked: its signature is the one declaration of its options.
+        return obj if kind == "task" else Checked(CONFIG_GROUPS.get(kind, kind), name, obj)
 
     def tasks_for(self, embodiment: str) -> list[TaskSpec]:
         return [

@@ -15,6 +15,7 @@ from typing import Any, cast
 
 from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
+from .config_nodes import DEMO_SOURCE_GIVEN
 from .episode import EpisodeSettings
 from .horizon import resolve_horizon
 from .options import OptionError, conform, task_named
@@ -205,7 +206,7 @@ def _plugin_choices(cfg: Mapping[str, Any], registry: Registry) -> dict[str, Any
     demos_name = demos_name or "store"
     if demos_name != "store":
         demos_opts = _checked(registry, "demo_source", demos_name, demos_opts, group="demos",
-                              given=("spec", "task", "embodiment", "count"))
+                              given=DEMO_SOURCE_GIVEN)
         if demos_opts.get("path") in (None, "", "???"):
             raise ConfigError(f"demos={demos_name} needs demos.path=<the dataset>; or use demos=store.")
     return {"model": model_name, "model_options": model_opts, "rate_limits": rate_limits, "memory": memory_name,
@@ -365,7 +366,8 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     if not emb_name:
         raise ConfigError("no embodiment selected; pass embodiment=<name> (e.g. embodiment=franka).")
     registry.get("embodiment", emb_name)
-    tasks = _tasks(cfg, registry, emb_name, emb_opts.pop("default_task", None))
+    registered = registry.tasks_for(emb_name)  # the first one registered is the embodiment's default
+    tasks = _tasks(cfg, registry, emb_name, registered[0].name if registered else None)
     emb_opts = _checked(registry, "embodiment", emb_name, emb_opts)
     chosen = _plugin_choices(cfg, registry)
 

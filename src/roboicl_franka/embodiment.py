@@ -109,7 +109,18 @@ def layout_seed(layout: int, seed: int) -> np.random.SeedSequence:
 
 
 class FrankaEmbodiment:
-    """robosuite Panda: ``reset`` / ``observe`` / ``solve_ik`` / ``apply`` plus privileged extras."""
+    """robosuite Panda: ``reset`` / ``observe`` / ``solve_ik`` / ``apply`` plus privileged extras.
+
+    Options:
+        width: per-camera render width in pixels; the core joins the two views into one mosaic
+        height: per-camera render height in pixels
+        kp: joint-position gain (robosuite's usual 300 lags 17/12/8 mm after 1/2/3 steps)
+        damping_ratio: joint-position controller damping ratio
+        ik_iterations: most damped-least-squares iterations per control step (stops at 0.1 mm / 1 mrad)
+        settle_steps: control steps after each reset so that dropped objects come to rest
+        parallel_views: the second camera on its own thread and GL context (37-41 ms for both views, not ~50;
+            +0.7 s a build, +250 MB); null: when the episode has two cores to itself
+    """
 
     def __init__(
         self,

@@ -56,7 +56,16 @@ GRIPPER_CHANGE = ("replan", "allow")
 
 
 class JevGate:
-    """Rule-based Jev-style judge: controller events, tracking, gripper intent, plan rows left."""
+    """Rule-based Jev-style judge: controller events, tracking, gripper intent, plan rows left.
+
+    Options:
+        threshold: approve when the probability reaches this
+        max_position_error_m: per-arm EE tracking residual limit over the last segment
+        max_orientation_error_rad: per-arm EE orientation residual limit over the last segment
+        temperature: calibration: p = prod sigmoid((1 - residual/limit) / temperature)
+        min_remaining_rows: plan rows needed for the next segment; null: a full segment (H)
+        gripper_change: replan | allow: a grasp/release in the next segment forces a replan
+    """
 
     # Defaults from the bimanual ViperX arms under the scripted expert: while moving, the EE lags
     # its command by about one step (p90 0.015 m, 0.06 rad), which is tracking, not trouble.

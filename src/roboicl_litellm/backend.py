@@ -164,6 +164,10 @@ def _anthropic_family(provider: str, model: str) -> bool:
     )
 
 
+#: ``model=litellm``'s model string when none is given.
+DEFAULT_MODEL = "openai/gpt-4.1-mini"
+
+
 class LiteLLMModel:
     """A real VLM behind litellm. ``name`` is the litellm model string (``openai/gpt-4.1``, ...).
 
@@ -189,9 +193,8 @@ class LiteLLMModel:
 
     def __init__(
         self,
-        name: str | None = None,
+        name: str | None = DEFAULT_MODEL,
         *,
-        model: str | None = None,
         backend: str | None = None,
         api_base: str | None = None,
         api_mode: str = "chat",
@@ -204,17 +207,14 @@ class LiteLLMModel:
         api_key: str | None = None,
         drop_params: bool = False,
         extra_params: Mapping[str, Any] | None = None,
+        max_requests_per_minute: int | None = None,
+        max_tokens_per_minute: int | None = None,
         sleep: Callable[[float], None] = time.sleep,
-        **unknown: Any,
     ) -> None:
-        if unknown:
-            raise ProviderConfigError(
-                f"unknown model option(s) {', '.join(sorted(unknown))} for model=litellm; known: name, "
-                "api_base, api_mode, reasoning_effort, max_output_tokens, temperature, timeout_s, "
-                "max_attempts, api_key_env, api_key, drop_params, extra_params."
-            )
-        del backend  # the plugin name, when the config names it beside the model string
-        model_name = model or (name if name not in (None, "", "litellm") else None)
+        # The plugin name when a config names it beside the model string; the run's rate limits,
+        # which the core reads from these options and enforces for all workers (ratelimit).
+        del backend, max_requests_per_minute, max_tokens_per_minute
+        model_name = name if name not in (None, "", "litellm") else None
         if not model_name:
             raise ProviderConfigError(
                 "model=litellm needs a litellm model string; set model.name (e.g. "

@@ -1,4 +1,4 @@
-"""The toy arm as a third-party plugin: embodiment ``toy_arm``, its ``reach`` task, a config dir.
+"""The toy arm as a third-party plugin: embodiment ``toy_arm`` and its ``reach`` task (no config files).
 
 Crash, secrets and safety tests run real ``python -m roboicl_core`` processes; those need an
 embodiment that is registered the way a pip-installed package would be (an entry point in the
@@ -17,19 +17,21 @@ from tests.support import REPO, fake_distribution
 
 #: The directory the entry point imports ``tests.support.toy_plugin`` from: the repository root.
 ROOT = REPO
-CONF = Path(__file__).resolve().parent / "toy_conf"
 DIST = "roboicl-toy-arm"
 ENTRY_POINTS = {"toy_arm": "tests.support.toy_plugin"}
 
 
-def make_toy_arm(**options: Any) -> Any:
+def make_toy_arm(ik_iterations: int | None = None) -> Any:
+    """``embodiment=toy_arm``; its config group option is made from this signature.
+
+    Options:
+        ik_iterations: damped-least-squares iterations per control step; null: the arm's own
+    """
     from tests.support.toy_arm import ToyArm  # mujoco is imported when an embodiment is built, not at discovery
 
     arm = ToyArm()
-    if "ik_iterations" in options:
-        arm.ik_iterations = int(options.pop("ik_iterations"))
-    if options:
-        raise ValueError(f"unknown toy_arm option(s) {sorted(options)}; known: ik_iterations")
+    if ik_iterations is not None:
+        arm.ik_iterations = ik_iterations
     return arm
 
 
@@ -39,11 +41,6 @@ def roboicl_register(registrar):
 
     registrar.embodiment("toy_arm", make_toy_arm)
     registrar.task(REACH_TASK)
-
-
-@hookimpl
-def roboicl_config_searchpath():
-    return [f"file://{CONF}"]
 
 
 def toy_site(root: Path) -> Path:

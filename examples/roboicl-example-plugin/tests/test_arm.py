@@ -98,4 +98,5 @@ def test_installed_plugin_is_discovered(monkeypatch):
     reg = plugins.registry()
     assert "example_arm" in reg.names("embodiment") and "gripper_events" in reg.names("memory")
     assert reg.task("example_arm", "place_cube") == PLACE_CUBE
-    assert "pkg://roboicl_example_plugin.conf" in plugins.config_searchpaths()
+    # No config files: its groups are made from the factories' signatures.
+    assert not any("roboicl_example_plugin" in p for p in plugins.config_searchpaths())

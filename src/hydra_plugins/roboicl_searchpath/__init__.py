@@ -1,8 +1,9 @@
 """Hydra search-path plugin: adds the config directories RoboICL plugins contribute.
 
 Hydra discovers this module through the ``hydra_plugins`` namespace package; it asks RoboICL's
-plugin manager (the ``roboicl_config_searchpath`` hook) which directories to add, so a third-party
-package can ship ``embodiment/myrobot.yaml`` without editing the core.
+plugin manager (the ``roboicl_config_searchpath`` hook) which directories to add, and puts every
+registered factory's group option into Hydra's ConfigStore (``roboicl_core.config_nodes``), so
+``embodiment=myrobot`` resolves from the plugin's registration alone.
 """
 
 from hydra.core.config_search_path import ConfigSearchPath
@@ -12,10 +13,13 @@ from hydra.plugins.search_path_plugin import SearchPathPlugin
 
 class RoboICLSearchPathPlugin(SearchPathPlugin):
     def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
-        from roboicl_core.plugins import config_searchpaths
+        from roboicl_core.config_nodes import store_nodes
+        from roboicl_core.plugins import config_searchpaths, registry
 
         for path in config_searchpaths():
             search_path.append(provider="roboicl-plugin", path=path)
+        # Each registered factory's group option, made from its signature (Hydra composes after this).
+        store_nodes(registry())
 
 
 def register() -> None:

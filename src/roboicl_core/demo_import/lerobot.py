@@ -199,6 +199,15 @@ class LeRobotSource:
     Every file is checked with ``stat`` before it is opened (a FIFO, device or socket is refused,
     not read) and every metadata value before it is used; a damaged dataset ends in one
     ``DemoImportError`` naming the file.
+
+    Options:
+        path: the dataset folder (with meta/info.json)
+        cameras: {camera: feature}; null: observation.images.<camera>
+        arms: per arm column selectors; null: the column map a RoboICL export wrote
+        episodes: the episode indices to read; null: all
+        flip_images: true: flip frames upside down
+        initial_gripper: the gripper target before the first recorded one
+        calibration: per camera intrinsics/extrinsics; null: none
     """
 
     name = "lerobot"

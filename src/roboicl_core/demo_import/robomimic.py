@@ -79,6 +79,18 @@ class RobomimicSource:
     world or the robot base frame (``obs/robot{i}_base_pos/_quat``). ``flip_images`` turns frames
     upright: robosuite's default ``opengl`` image convention stores them upside down. robosuite's
     ``robot{i}_gripper_qpos`` is not read: our state's gripper is the previous command.
+
+    Options:
+        path: the .hdf5 file
+        arms: per arm {ee_position: obs/..., joints: ..., gripper: ...}; null: robosuite's keys
+        cameras: {camera: obs key}; null: obs/<camera>_image
+        targets: auto | absolute | next_observation
+        absolute_frame: the frame absolute targets are given in (auto: from the file)
+        flip_images: robosuite stores frames upside down
+        filter_key: a mask/ filter key (e.g. train)
+        demos: the demo names to read; null: all
+        initial_gripper: the gripper target before the first recorded one
+        calibration: per camera intrinsics/extrinsics; null: none
     """
 
     name = "robomimic"

@@ -1,4 +1,4 @@
-"""Hooks of the example plugin: one memory selector and a config directory for Hydra."""
+"""Hooks of the example plugin: one memory selector (``memory=gripper_events``; its options are its constructor's)."""
 
 from __future__ import annotations
 
@@ -14,11 +14,14 @@ class GripperEventMemory:
 
     Grasps and releases are where manipulation succeeds or fails, so they make good anchors. The
     chosen anchors never change once chosen, so they stay cacheable for the rest of the episode.
+
+    Options:
+        threshold: the change of a gripper command that counts as a grasp or a release
     """
 
     name = "gripper_events"
 
-    def __init__(self, threshold: float = 0.5, **_: object) -> None:
+    def __init__(self, threshold: float = 0.5) -> None:
         self.threshold = float(threshold)
 
     def _changed(self, interaction: Interaction) -> bool:
@@ -42,7 +45,3 @@ class GripperEventMemory:
 def roboicl_register(registrar):
     registrar.memory("gripper_events", GripperEventMemory)
 
-
-@hookimpl
-def roboicl_config_searchpath():
-    return ["pkg://roboicl_example_plugin.conf"]
