@@ -32,7 +32,7 @@ import numpy as np
 from .grammar import ImagePart
 from .request_files import compact
 from .secrets import may_hold_secrets, scrub, secret_values
-from .types import EmbodimentSpec, ImageArray, ModelReply, Observation, Progress
+from .types import ARM_ACTION_COLUMNS, EmbodimentSpec, ImageArray, ModelReply, Observation, Progress
 
 if TYPE_CHECKING:
     from imageio.core.format import Format
@@ -282,7 +282,7 @@ def spec_document(spec: EmbodimentSpec, horizon: int, plan_rows: int, step_limit
                   "row_columns": [spec.arm_slice(i).start, spec.arm_slice(i).stop]}
                  for i, a in enumerate(spec.arms)],
         "action_dim": spec.action_dim,
-        "row_layout": ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
+        "row_layout": list(ARM_ACTION_COLUMNS),
         "max_translation_m": spec.max_translation_m,
         "max_rotation_rad": spec.max_rotation_rad,
         "workspace_box": [list(map(float, corner)) for corner in box] if box is not None else None,

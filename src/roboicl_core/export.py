@@ -509,8 +509,7 @@ def _episode_row(ep: dict[str, Any], e: int, task_text: str, start_s: float, fps
 def _lerobot_info(spec: EmbodimentSpec, trajectories: Sequence[Trajectory], frames: int, fps: float) -> dict[str, Any]:
     """``meta/info.json``: the v3.0 layout, the features and the column map our importer reads."""
     vector: Callable[[list[str]], dict[str, Any]] = lambda names: {"dtype": "float64", "shape": [len(names)], "names": names}  # noqa: E731
-    row_names = [f"{a.name}.{k}" if len(spec.arms) > 1 else k for a in spec.arms
-                 for k in ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")]
+    row_names = list(spec.action_columns())
     target_names = [f"{a.name}.{k}" if len(spec.arms) > 1 else k for a in spec.arms
                     for k in ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper")]
     features: dict[str, Any] = {

@@ -21,6 +21,7 @@ import numpy as np
 from .geometry import orientation_error, vector_norm
 from .images import EncodedImage
 from .types import (
+    ARM_ACTION_COLUMNS,
     ArmCommand,
     CameraCalibration,
     ControllerEvent,
@@ -160,7 +161,7 @@ def plain_state(robot_state: Mapping[str, Any]) -> dict[str, Any]:
 
 def row_layout(spec: EmbodimentSpec) -> str:
     """How one action row is laid out, in the words both the instructions and validation errors use."""
-    cols = "dx, dy, dz, rx, ry, rz, gripper"
+    cols = ", ".join(ARM_ACTION_COLUMNS)
     if len(spec.arms) == 1:
         return f"[{cols}]"
     return "[" + " | ".join(f"{a.name}: {cols}" for a in spec.arms) + "]"

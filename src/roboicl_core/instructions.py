@@ -21,7 +21,9 @@ from .grammar import (
     row_layout,
 )
 from .images import camera_offsets, mosaic_size
-from .types import CameraCalibration, EmbodimentSpec, TaskSpec
+from .types import ARM_ACTION_COLUMNS, CameraCalibration, EmbodimentSpec, TaskSpec
+
+_TRANSLATION, _ROTATION = ARM_ACTION_COLUMNS[0:3], ARM_ACTION_COLUMNS[3:6]
 
 
 def _fmt(x: float) -> str:
@@ -94,8 +96,8 @@ def _robot_rules(spec: EmbodimentSpec, task: TaskSpec) -> list[str]:
 def _action_rules(spec: EmbodimentSpec, horizon: int, plan_rows: int | None, step_limit: int) -> list[str]:
     """The action space, the per-step bounds, the workspace, rows per call, the rate and the receipts."""
     return [
-        "Action space: per arm, [dx, dy, dz] is a world-frame translation increment in metres and "
-        "[rx, ry, rz] a world-frame rotation-vector increment in radians (axis times angle, not Euler "
+        f"Action space: per arm, [{', '.join(_TRANSLATION)}] is a world-frame translation increment in metres and "
+        f"[{', '.join(_ROTATION)}] a world-frame rotation-vector increment in radians (axis times angle, not Euler "
         "angles). Start from the latest observed EE pose and accumulate within a chunk: "
         "p_next = p_prev + d, q_next = exp(rotvec) ⊗ q_prev (the increment multiplies on the left). "
         "The gripper number is an absolute target, not an increment.",

@@ -17,9 +17,9 @@ import numpy as np
 
 from .contracts import Embodiment
 from .execution import Executor
-from .types import ActionChunk, TaskSpec
+from .types import ARM_ACTION_COLUMNS, ActionChunk, TaskSpec
 
-AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+AXES = ARM_ACTION_COLUMNS[:6]
 PATTERN = (1.0, -1.0, -1.0, 1.0)
 
 

@@ -23,8 +23,12 @@ from typing import Any, Protocol, TypeAlias, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-#: Width of one arm's block in an action row: ``[dx, dy, dz, rx, ry, rz, gripper]``.
-ARM_ACTION_WIDTH = 7
+#: The columns of one arm's block in an action row, in order: a world-frame translation increment (m), a
+#: world-frame rotation-vector increment (rad) and the absolute gripper target. Every name of a column
+#: (instructions, refusals, spec.json, exports, the viewer) comes from here.
+ARM_ACTION_COLUMNS: tuple[str, ...] = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
+#: Width of one arm's block in an action row.
+ARM_ACTION_WIDTH = len(ARM_ACTION_COLUMNS)
 
 TASK_CATEGORIES: tuple[str, ...] = ("Open", "Memory", "Precision", "Long-Horizon")
 #: TRAIN window selection rules (``window_method=...``; see ``demos.select_windows``).
@@ -121,6 +125,12 @@ class EmbodimentSpec:
     def arm_slice(self, index: int) -> slice:
         """Columns of arm ``index`` in an action row."""
         return slice(ARM_ACTION_WIDTH * index, ARM_ACTION_WIDTH * (index + 1))
+
+    def action_columns(self) -> tuple[str, ...]:
+        """Names of an action row's columns in order: ``dx ... gripper`` for one arm, ``<arm>.dx ...`` for several."""
+        if len(self.arms) == 1:
+            return ARM_ACTION_COLUMNS
+        return tuple(f"{a.name}.{c}" for a in self.arms for c in ARM_ACTION_COLUMNS)
 
     def with_bounds(self, max_translation_m: float | None = None, max_rotation_rad: float | None = None) -> EmbodimentSpec:
         """A copy with per-task overrides of the per-step bounds."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from .geometry import vector_norm
 from .grammar import MAX_NOTE_CHARS, row_layout
-from .types import ARM_ACTION_WIDTH, ActionChunk, EmbodimentSpec, FloatArray, InvalidActionReceipt
+from .types import ARM_ACTION_COLUMNS, ARM_ACTION_WIDTH, ActionChunk, EmbodimentSpec, FloatArray, InvalidActionReceipt
 
 #: Arguments longer than this are refused unparsed; a 25 x 14 chunk with a full note is ~12k characters.
 MAX_ARGUMENT_CHARS = 1_000_000
@@ -25,7 +25,6 @@ MAX_ARGUMENT_CHARS = 1_000_000
 BOUND_TOLERANCE = 1e-6
 
 ACT_FIELDS = ("actions", "execution_note")
-_ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
 _SHOWN_VIOLATIONS = 3
 
 
@@ -74,7 +73,7 @@ def is_utf8_text(text: str) -> bool:
 
 def _column_name(spec: EmbodimentSpec, column: int) -> str:
     arm = spec.arms[column // ARM_ACTION_WIDTH].name
-    return f"{arm} {_ARM_COLUMNS[column % ARM_ACTION_WIDTH]}"
+    return f"{arm} {ARM_ACTION_COLUMNS[column % ARM_ACTION_WIDTH]}"
 
 
 class _Refused(Exception):
@@ -224,7 +223,8 @@ def _check_bounds(rows: FloatArray, spec: EmbodimentSpec) -> None:
         shown = "; ".join(problems[:_SHOWN_VIOLATIONS])
         more = f" (and {len(problems) - _SHOWN_VIOLATIONS} more)" if len(problems) > _SHOWN_VIOLATIONS else ""
         raise _Refused(
-            f"{shown}{more}. Bounds are Euclidean norms of [dx,dy,dz] and [rx,ry,rz] per arm per "
+            f"{shown}{more}. Bounds are Euclidean norms of [{','.join(ARM_ACTION_COLUMNS[0:3])}] and "
+            f"[{','.join(ARM_ACTION_COLUMNS[3:6])}] per arm per "
             "row; spread larger motions over more rows."
         )
 

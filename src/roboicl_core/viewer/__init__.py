@@ -24,7 +24,6 @@ from .compare import compare_html, write_compare
 from .pages import FINISHED_MARK, _split_current, episode_html, index_html, write_episode_page, write_report
 from .plots import act_plot, score_strip
 from .read import (
-    ARM_COLUMNS,
     KIND_LABELS,
     PAGE,
     CallView,
@@ -122,7 +121,7 @@ def main(run_dir: str | None, args: Sequence[str] = ()) -> int:
 
 
 __all__ = [
-    "ARM_COLUMNS", "FINISHED_MARK", "KIND_LABELS", "PAGE", "CallView", "EpisodeView", "Item", "RequestContext",
+    "FINISHED_MARK", "KIND_LABELS", "PAGE", "CallView", "EpisodeView", "Item", "RequestContext",
     "_split_current", "act_plot", "arm_names", "call_flags", "camera_tiles", "check_run_dir", "commanded_poses",
     "compare_html", "decision_states", "episode_html", "episode_keys", "export_rerun", "index_html", "load_episode",
     "main", "measured", "parse_request", "score_strip", "serve", "serve_in_thread", "state_prefixes", "step_bounds",

@@ -6,7 +6,8 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
-from .read import ARM_COLUMNS, KIND_LABELS, EpisodeView, esc
+from ..types import ARM_ACTION_COLUMNS, ARM_ACTION_WIDTH
+from .read import KIND_LABELS, EpisodeView, esc
 
 # --------------------------------------------------------------------------------------------------
 # Small SVG plots
@@ -76,7 +77,7 @@ def _panel(title: str, series: Sequence[Sequence[float]], colors: Sequence[str],
 def act_plot(actions: Sequence[Sequence[float]], arms: Sequence[str], executed: tuple[int, int] | None,
              bounds: tuple[float, float] | None) -> str:
     """Per arm: translation increments (mm), rotation increments (mrad), gripper target."""
-    width = len(ARM_COLUMNS)
+    width = ARM_ACTION_WIDTH
     blocks = []
     # One scale for all arms and rows, never tighter than the bound, so calls compare at a glance.
     def values(lo: int) -> Iterable[float]:
@@ -90,11 +91,11 @@ def act_plot(actions: Sequence[Sequence[float]], arms: Sequence[str], executed: 
         trans = [[1000 * v for v in cols[c]] for c in range(3)]
         rot = [[1000 * v for v in cols[c]] for c in range(3, 6)]
         panels = [
-            _panel("translation mm", trans, AXIS_COLORS, ("dx", "dy", "dz"), (-tmax, tmax), executed,
+            _panel("translation mm", trans, AXIS_COLORS, ARM_ACTION_COLUMNS[0:3], (-tmax, tmax), executed,
                    1000 * bounds[0] if bounds else None),
-            _panel("rotation mrad", rot, AXIS_COLORS, ("rx", "ry", "rz"), (-rmax, rmax), executed,
+            _panel("rotation mrad", rot, AXIS_COLORS, ARM_ACTION_COLUMNS[3:6], (-rmax, rmax), executed,
                    1000 * bounds[1] if bounds else None),
-            _panel("gripper", [cols[6]], ("#6b4fa0",), ("gripper",), (0.0, 1.0), executed, w=112),
+            _panel("gripper", [cols[6]], ("#6b4fa0",), ARM_ACTION_COLUMNS[6:], (0.0, 1.0), executed, w=112),
         ]
         label = f'<div class="armname">{esc(name)}</div>' if len(arms) > 1 else ""
         blocks.append(f'<div class="arm">{label}{"".join(panels)}</div>')

@@ -15,9 +15,9 @@ from .. import request_diff
 from ..artifacts import read_jsonl
 from ..grammar import END_OF_REFERENCE
 from ..request_files import expand_all, read_stored
+from ..types import ARM_ACTION_WIDTH
 
 PAGE = "viewer.html"
-ARM_COLUMNS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
 KIND_LABELS = {
     "execution": "executed", "invalid": "invalid act", "no_call": "no act call",
     "safety_hold": "safety hold", "vetoed": "vetoed", "rejected": "guard rejected", "no_receipt": "pending",
@@ -223,7 +223,7 @@ def arm_names(spec: dict[str, Any] | None, action_dim: int | None) -> list[str]:
     arms = [str(a["name"]) for a in (spec or {}).get("arms") or [] if isinstance(a, dict) and "name" in a]
     if arms:
         return arms
-    n = max(1, (action_dim or len(ARM_COLUMNS)) // len(ARM_COLUMNS))
+    n = max(1, (action_dim or ARM_ACTION_WIDTH) // ARM_ACTION_WIDTH)
     return ["arm"] if n == 1 else [f"arm{i}" for i in range(n)]
 
 
@@ -362,7 +362,7 @@ def commanded_poses(view: EpisodeView) -> dict[str, list[tuple[int, list[float],
     from ..geometry import accumulate_pose
 
     prefixes = state_prefixes(view.spec, view.arms)
-    width = len(ARM_COLUMNS)
+    width = ARM_ACTION_WIDTH
     out: dict[str, list[tuple[int, list[float], float]]] = {arm: [] for arm in view.arms}
     for call in view.calls:
         req = call.request
@@ -407,7 +407,7 @@ def call_flags(call: CallView, arms: Sequence[str]) -> dict[str, Any]:
     reused = any(r.get("reused_steps") for _, r in call.receipts)
     executed = next((r for k, r in call.receipts if k == "execution" and r.get("executed_steps")), None)
     moved = []
-    width = len(ARM_COLUMNS)
+    width = ARM_ACTION_WIDTH
     if executed is not None and call.actions:
         rows = call.actions[: int(executed.get("executed_steps") or 0)]
         for a, arm in enumerate(arms):
