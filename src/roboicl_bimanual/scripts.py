@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from roboicl_core.geometry import mat_to_quat, quat_to_mat
+from roboicl_core.geometry import mat_to_quat, quat_to_mat, wrap_angle
 
 from .suite import COVER_SLOTS_X, Layout
 from .waypoints import (
@@ -29,7 +29,6 @@ from .waypoints import (
     natural_yaw,
     topdown_quat,
     with_z,
-    wrap,
 )
 from .world import World
 
@@ -133,9 +132,9 @@ def aligned_topdown(arm: str, obj: str, face_yaw: Callable[[World], float], peri
 
     def quat(w: World) -> np.ndarray:
         g = gripper_yaw(w.ee_pose(arm)[3:])
-        delta = wrap(w.yaw(obj) - g)
+        delta = float(wrap_angle(w.yaw(obj) - g))
         k = round((g - (face_yaw(w) - delta)) / period)
-        return topdown_quat(wrap(face_yaw(w) - delta + k * period))
+        return topdown_quat(float(wrap_angle(face_yaw(w) - delta + k * period)))
 
     return quat
 

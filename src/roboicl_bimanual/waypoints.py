@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from roboicl_core.geometry import mat_to_quat, quat_to_mat
+from roboicl_core.geometry import mat_to_quat, quat_to_mat, wrap_angle
 
 from .suite import ARM_BASE_X, ARM_BASE_Y
 from .world import FINGERTIP_DEPTH, POINTING_AXIS, World
@@ -60,10 +60,6 @@ def base_xy(arm: str) -> np.ndarray:
     return np.array([-ARM_BASE_X if arm == "left" else ARM_BASE_X, ARM_BASE_Y])
 
 
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def natural_yaw(arm: str, xy: Sequence[float]) -> float:
     """Finger-axis yaw of a top-down gripper whose back faces away from the arm's base."""
     r = np.asarray(xy[:2], float) - base_xy(arm)
@@ -81,7 +77,7 @@ def grasp_yaw(arm: str, xy: Sequence[float], face_yaw: float, period: float) -> 
     """The yaw among ``face_yaw + k * period`` closest to the arm's natural yaw at ``xy``."""
     nat = natural_yaw(arm, xy)
     k = round((nat - face_yaw) / period)
-    return wrap(face_yaw + k * period)
+    return float(wrap_angle(face_yaw + k * period))
 
 
 def link6_for_tip(tip: Sequence[float], quat: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ from roboicl_core.geometry import (
     quat_mul,
     quat_to_mat,
     rotvec_between,
+    wrap_angle,
 )
 
 from . import stages as st
@@ -478,7 +479,7 @@ def nut_assembly_square_expert(emb: Any) -> ScriptedExpert:
             q = e.emb.joint_state()["arm"]
             best = None
             for deviation in (0.0, 0.5, -0.5, 1.0, -1.0, 1.5, -1.5):
-                base_turn = _wrap(want + deviation - now)
+                base_turn = float(wrap_angle(want + deviation - now))
                 for turn in (base_turn, base_turn - 2 * math.pi, base_turn + 2 * math.pi):
                     quat = _yawed(grasp_q, turn)
                     Rz = quat_to_mat(quat_from_rotvec([0.0, 0.0, turn]))
@@ -630,10 +631,6 @@ def _path_margin(chain: Any, q: np.ndarray, path: list[np.ndarray]) -> tuple[boo
         q = sol.q
         margin = min(margin, float(np.min(q - chain.lower)), float(np.min(chain.upper - q)))
     return ok, margin
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _yawed(quat: np.ndarray, angle: float) -> np.ndarray:
