@@ -155,6 +155,12 @@ def test_wrap_angle():
                        [0.1, 0.1, -0.1, 3.5 - 2 * math.pi])
 
 
+def test_wrap_angle_sends_both_pi_and_minus_pi_to_minus_pi_and_a_scalar_to_the_scalar_formula():
+    assert float(wrap_angle(math.pi)) == float(wrap_angle(-math.pi)) == -math.pi
+    for a in np.random.default_rng(0).uniform(-20.0, 20.0, 1000):
+        assert float(wrap_angle(float(a))) == (float(a) + math.pi) % (2 * math.pi) - math.pi
+
+
 def test_bounded_delta_scales_each_part_to_its_bound_and_reports_arrival():
     from roboicl_core.geometry import bounded_delta, pose_delta
 

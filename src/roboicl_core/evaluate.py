@@ -37,6 +37,7 @@ from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, run_episode
 from .horizon import resolve_horizon
 from .report import SETTINGS_JSON, task_settings
+from .results import REQUESTED_KEYS, ResultsRow
 from .settings import RunSettings
 from .types import TaskSpec
 
@@ -117,60 +118,31 @@ def requested_settings(settings: RunSettings) -> dict[str, Any]:
 
 def result_row(result: EpisodeResult, settings: RunSettings, key: str, fp: str,
                privileged: bool, train: Any = None, *, model: str) -> dict[str, Any]:
-    """The episode's ``results.jsonl`` row: its outcome, accounting and :func:`resolved_settings`
-    (``model``: the model's own ``label``)."""
-    usage = result.usage
+    """The episode's ``results.jsonl`` row (a :class:`~roboicl_core.results.ResultsRow`): its outcome,
+    accounting and :func:`resolved_settings` (``model``: the model's own ``label``)."""
+    usage, gate = result.usage, result.gate_usage
     resolved = resolved_settings(result, settings, train)
-    return {
-        "key": key,
-        "fingerprint": fp,
-        "task": result.task,
-        "category": result.category,
-        "layout": result.layout,
-        "seed": result.seed,
-        "shots": settings.shots,
-        "memory": settings.memory,
-        "gate": settings.gate,
-        "model": model,
-        "privileged": privileged,
-        "score": result.score,
-        "stages": result.stages,
-        "success": result.success,
-        "steps": result.steps,
-        "step_limit": result.step_limit,
-        **resolved,
-        "model_calls": result.model_calls,
-        "executed_chunks": result.executed_chunks,
-        "rejected_calls": result.rejected_calls,
-        "safety_holds": result.safety_holds,
-        "ended_by": result.ended_by,
-        "budget_limit": result.budget_limit,
-        "tokens_in": usage.input_tokens,
-        "tokens_cached": usage.cached_input_tokens,
-        "tokens_cache_write": usage.cache_write_tokens,
-        "tokens_out": usage.output_tokens,
-        "tokens_reasoning": usage.reasoning_tokens,
-        "tokens_estimated": usage.estimated,
-        "cache_hit_rate": usage.cache_hit_rate,
-        "cost_usd": usage.cost_usd,
-        "gate_cost_usd": result.gate_usage.cost_usd,
-        "failed_attempts": usage.failed_attempts,
-        "api_seconds": round(usage.latency_s, 4),
-        "wall_seconds": round(result.wall_seconds, 3),
-        "cache_hit_per_call": result.cache_hit_rates,
-        "cacheable_share_per_call": result.cacheable_shares,
-        "images_per_request": result.images_per_request,
-        "max_images_per_request": max(result.images_per_request, default=0),
-        "prefix_checks": result.prefix_checks,
-        "prefix_breaks": result.prefix_breaks,
-        "reused_steps": result.reused_steps,
-        "gate_calls": result.gate_calls,
-        "gate_approvals": result.gate_approvals,
-        "gate_seconds": round(result.gate_seconds, 4),
-        "gate_tokens_in": result.gate_usage.input_tokens,
-        "gate_tokens_out": result.gate_usage.output_tokens,
-        "gate_api_seconds": round(result.gate_usage.latency_s, 4),
-    }
+    requested = {k: resolved.pop(k) for k in REQUESTED_KEYS if k in resolved}
+    return ResultsRow(
+        key=key, fingerprint=fp, task=result.task, category=result.category, layout=result.layout,
+        seed=result.seed, shots=settings.shots, memory=settings.memory, gate=settings.gate, model=model,
+        privileged=privileged, score=result.score, stages=result.stages, success=result.success,
+        steps=result.steps, step_limit=result.step_limit, **resolved, requested=requested,
+        model_calls=result.model_calls, executed_chunks=result.executed_chunks,
+        rejected_calls=result.rejected_calls, safety_holds=result.safety_holds, ended_by=result.ended_by,
+        budget_limit=result.budget_limit, tokens_in=usage.input_tokens, tokens_cached=usage.cached_input_tokens,
+        tokens_cache_write=usage.cache_write_tokens, tokens_out=usage.output_tokens,
+        tokens_reasoning=usage.reasoning_tokens, tokens_estimated=usage.estimated,
+        cache_hit_rate=usage.cache_hit_rate, cost_usd=usage.cost_usd, gate_cost_usd=gate.cost_usd,
+        failed_attempts=usage.failed_attempts, api_seconds=round(usage.latency_s, 4),
+        wall_seconds=round(result.wall_seconds, 3), cache_hit_per_call=result.cache_hit_rates,
+        cacheable_share_per_call=result.cacheable_shares, images_per_request=result.images_per_request,
+        max_images_per_request=max(result.images_per_request, default=0), prefix_checks=result.prefix_checks,
+        prefix_breaks=result.prefix_breaks, reused_steps=result.reused_steps, gate_calls=result.gate_calls,
+        gate_approvals=result.gate_approvals, gate_seconds=round(result.gate_seconds, 4),
+        gate_tokens_in=gate.input_tokens, gate_tokens_out=gate.output_tokens,
+        gate_api_seconds=round(gate.latency_s, 4),
+    ).as_json()
 
 
 def write_run_settings(settings: RunSettings, rows: list[dict[str, Any]], fp: str, model: str) -> None:

@@ -17,27 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from .artifacts import atomic_write_json, atomic_write_text, read_jsonl
+from .results import CSV_COLUMNS, REQUESTED_KEYS, RESOLVED_KEYS
 from .types import TASK_CATEGORIES
 
 SETTINGS_JSON = "settings.json"
 """The run's resolved settings, written by the run (``evaluate``) beside ``results.jsonl``."""
-
-RESOLVED_KEYS = ("shots", "blocks_per_demo", "memory_slots", "horizon", "plan_rows", "window_method",
-                 "demonstrations")
-"""What every episode row states as the run resolved it (``evaluate.resolved_settings``); a value the
-configuration asked for differently is kept beside it as ``<key>_requested``."""
-
-REQUESTED_KEYS = tuple(f"{k}_requested" for k in ("blocks_per_demo", "memory_slots", "horizon", "plan_rows", "window_method"))
-
-CSV_COLUMNS = [
-    "task", "category", "layout", "seed", "shots", "blocks_per_demo", "memory_slots", "memory",
-    "gate", "model", "privileged", "score", "success", "steps", "step_limit", "horizon", "plan_rows",
-    "window_method", "demonstrations", *REQUESTED_KEYS,
-    "ended_by", "budget_limit",
-    "model_calls", "executed_chunks", "rejected_calls", "safety_holds", "tokens_in", "tokens_cached",
-    "tokens_out", "tokens_estimated", "cache_hit_rate", "cost_usd", "api_seconds", "wall_seconds",
-    "max_images_per_request", "prefix_checks", "prefix_breaks", "stages",
-]
 
 
 def task_settings(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:

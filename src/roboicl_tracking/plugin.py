@@ -37,16 +37,10 @@ from pathlib import Path
 from typing import Any
 
 from roboicl_core import hookimpl
+from roboicl_core.results import METRIC_COLUMNS, PARAM_COLUMNS
 
 from .calls import EPISODE_FILES, episode_calls, number, run_params
 
-#: Results-row fields logged as metrics of an episode's run.
-EPISODE_METRICS = ("score", "success", "steps", "model_calls", "executed_chunks", "rejected_calls", "safety_holds",
-                   "tokens_in", "tokens_cached", "tokens_out", "cache_hit_rate", "cost_usd", "api_seconds",
-                   "wall_seconds")
-#: Results-row fields logged as params of an episode's run (``blocks_per_demo`` ... as the row resolved them).
-EPISODE_PARAMS = ("task", "category", "layout", "seed", "shots", "blocks_per_demo", "memory_slots", "memory",
-                  "gate", "model", "horizon", "plan_rows", "window_method", "ended_by", "key")
 RUN_ID_FILE = "mlflow_run_id"
 #: The run directory's reports each tracker stores with the run.
 REPORT_FILES = ("summary.md", "results.csv", "config.yaml", "scores.png", "calls.png")
@@ -254,7 +248,7 @@ def roboicl_episode_end(context: Any, result: Any) -> None:
     if state is None:
         return
     state["ordinal"] += 1
-    values = {k: v for k in EPISODE_METRICS if (v := number(result.get(k))) is not None}
+    values = {k: v for k in METRIC_COLUMNS if (v := number(result.get(k))) is not None}
     run_dir, key = Path(context.run_dir), str(result.get("key"))
     calls = episode_calls(run_dir / "episodes" / key)
     if state["tracking"].get("wandb"):
@@ -274,7 +268,7 @@ def roboicl_episode_end(context: Any, result: Any) -> None:
                                   tags={"mlflow.parentRunId": parent, "roboicl.episode": key}).info.run_id
     now = int(time.time() * 1000)
     client.log_batch(child, metrics=[Metric(k, v, now, 0) for k, v in values.items()],
-                     params=[Param(k, str(result.get(k))) for k in EPISODE_PARAMS if k in result])
+                     params=[Param(k, str(result.get(k))) for k in PARAM_COLUMNS if k in result])
     _log_calls(client, child, run_dir, key)
     for name in EPISODE_FILES:
         if (run_dir / "episodes" / key / name).exists():

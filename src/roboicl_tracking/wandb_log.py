@@ -29,15 +29,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from roboicl_core.results import TABLE_COLUMNS
 from roboicl_core.secrets import redact_text
 
 #: The open W&B run of each run directory this process is logging, and its call count.
 _OPEN: dict[str, Any] = {}
 _CALLS: dict[str, list[int]] = {}
 RUN_ID_FILE = "wandb_run_id"
-#: Results-row fields in the per-episode table.
-TABLE_COLUMNS = ("key", "task", "category", "layout", "seed", "score", "success", "steps", "model_calls",
-                 "blocks_per_demo", "memory_slots", "horizon", "tokens_in", "tokens_cached", "cost_usd", "ended_by")
 TABLE_KEY = "episode_table"
 #: Our files under names W&B does not use for its own (it writes config.yaml, requirements.txt, ...).
 FILE_NAMES = {"config.yaml": "roboicl-config.yaml"}
