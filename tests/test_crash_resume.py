@@ -228,7 +228,6 @@ def test_killed_suite_resumes_with_every_episode_exactly_once(tmp_path):
 
 def test_auto_blocks_fit_a_short_demonstration_and_explicit_blocks_do_not(toy_settings, caplog):
     from roboicl_core.evaluate import build_train
-    from roboicl_core.horizon import resolve_horizon
     from roboicl_core.windows import WindowSelectionError
 
     auto = toy_settings(layouts=LAYOUTS[:1], shots=1, horizon=2)  # the toy demo is 8 frames: 3 windows
@@ -237,7 +236,7 @@ def test_auto_blocks_fit_a_short_demonstration_and_explicit_blocks_do_not(toy_se
     emb = factory()
     spec = emb.spec
     emb.close()
-    horizon = resolve_horizon(auto.episode.horizon, auto.step_limit_for(task))
+    horizon = auto.episode_for(task).horizon
     with caplog.at_level("WARNING", logger="roboicl"):
         bundle = build_train(auto, task, spec, horizon, factory, progress=False)
     assert len(bundle.episodes[0].starts) == 3 < auto.blocks_per_demo == 12

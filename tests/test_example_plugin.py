@@ -72,6 +72,64 @@ def test_an_episode_runs_through_the_core_executor(example):
     assert result.horizon == 5 and result.rejected_calls == 0 and result.steps < task.step_limit
 
 
+def test_the_guides_selector_runs_at_shots_0_with_the_default_image_cap(example):
+    from roboicl_core.app import check_before_start
+    from roboicl_core.episode import run_episode
+    from roboicl_core.evaluate import make_selector
+
+    settings = resolve(composed("embodiment=example_arm", "memory=gripper_events", "shots=0"), example)
+    assert (settings.episode.slots, settings.episode.image_cap) == (25, 50)
+    check_before_start(settings)  # 2 * 25 LIVE images by its own ImageBudgeted.max_images, not 2 * 25 + 1
+    arm = example.get("embodiment", "example_arm")(width=64, height=48)
+    task, model = settings.tasks[0], example.get("model", "scripted")()
+    try:
+        result = run_episode(arm, task, 1, 0, model, make_selector(settings), settings.episode_for(task))
+    finally:
+        arm.close()
+    assert result.success and max(result.images_per_request) <= 50
+
+
+BARE_SELECTOR = '''
+from roboicl_core import hookimpl
+from roboicl_core.contracts import MemorySelection
+
+
+class LatestFew:
+    """The guide's selector shape with no image-budget capability: the latest B interactions."""
+
+    name = "latest_few"
+
+    def select(self, interactions, current_step, max_steps, slots):
+        n = len(interactions)
+        return MemorySelection(shown=tuple(range(max(0, n - slots), n)), stable=())
+
+    def max_shown(self, slots):
+        return slots
+
+
+@hookimpl
+def roboicl_register(registrar):
+    registrar.memory("latest_few", LatestFew)
+'''
+
+
+def test_a_selector_that_cannot_bound_its_images_is_refused_in_one_line_naming_the_capability(
+        third_party, tmp_path, capsys):
+    from omegaconf import OmegaConf
+
+    from roboicl_core.app import run_command
+
+    (tmp_path / "bare_selector_plugin.py").write_text(BARE_SELECTOR)
+    third_party("bare-selector", {"bare": "bare_selector_plugin"}, tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        run_command(OmegaConf.create(composed("embodiment=franka", "memory=latest_few", "shots=0")))
+    assert exit_.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("roboicl: error: requests may need 51 images but image_cap is 50")
+    assert "give selector 'latest_few' the ImageBudgeted capability (max_images(slots) and " \
+           "with_image_budget(images)" in line
+
+
 def _env(tmp_path, target) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.update(PYTHONPATH=str(target), ROBOICL_DISABLE_PLUGIN_AUTOLOAD="0", MUJOCO_GL="egl",

@@ -23,7 +23,6 @@ from omegaconf import OmegaConf
 from roboicl_core import plugins
 from roboicl_core.artifacts import read_jsonl
 from roboicl_core.evaluate import fingerprint, run_suite
-from roboicl_core.horizon import resolve_horizon
 from roboicl_core.report import write_reports
 from roboicl_core.settings import resolve
 from roboicl_core.sweep import gather, write_comparison
@@ -50,8 +49,7 @@ def toy_run(third_party, tmp_path):
 
 
 def _horizon(settings):
-    task = settings.tasks[0]
-    return resolve_horizon(settings.episode.horizon, settings.step_limit_for(task))
+    return settings.episode_for(settings.tasks[0]).horizon
 
 
 def test_a_run_that_lowers_j_states_the_resolved_j_b_and_h_in_every_report(toy_run):

@@ -40,17 +40,14 @@ class BudgetStop(SystemExit):
 
 def check_before_start(settings: RunSettings) -> None:
     """Everything that can be refused from the config alone, before a simulator or model starts."""
-    from .horizon import resolve_horizon
-    from .memory import fit_to_images, live_image_bound
-    from .requests import check_image_budget, train_images
+    from .evaluate import make_selector
+    from .requests import check_memory_budget
 
-    base = plugins.registry().get("memory", settings.memory)(**settings.memory_options)
+    selector = make_selector(settings)
     for task in settings.tasks:
         terminal = settings.shots if task.terminal_fallback or settings.window_method == "terminal_fallback" else 0
-        selector = fit_to_images(
-            base, settings.episode.image_cap - train_images(settings.shots, settings.blocks_per_demo, terminal))
         step_limit = settings.step_limit_for(task)
-        horizon = resolve_horizon(settings.episode.horizon, step_limit)
+        horizon = int(settings.episode_for(task).horizon)
         if settings.shots and not settings.blocks_auto and settings.blocks_per_demo * horizon > task.step_limit:
             raise ConfigError(
                 f"blocks_per_demo={settings.blocks_per_demo} windows of horizon={horizon} need "
@@ -58,21 +55,10 @@ def check_before_start(settings: RunSettings) -> None:
                 f"end by its step limit of {task.step_limit}; lower blocks_per_demo or horizon "
                 f"(blocks_per_demo=auto takes what each demonstration holds)."
             )
-        max_shown = selector.max_shown(settings.episode.slots)
-        unbounded = max_shown is None
-        if unbounded:  # one shown interaction per nominal chunk
-            max_shown = -(-step_limit // horizon)
-        check_image_budget(
-            shots=settings.shots,
-            blocks_per_demo=settings.blocks_per_demo,
-            slots=settings.episode.slots,
-            image_cap=settings.episode.image_cap,
-            terminal_observations=terminal,
-            max_shown=max_shown,
-            selector=settings.memory,
-            unbounded=unbounded,
-            # bounded: max_shown is the selector's own int
-            live_images=None if unbounded else live_image_bound(selector, settings.episode.slots, cast(int, max_shown)),
+        check_memory_budget(
+            selector, name=settings.memory, shots=settings.shots, blocks_per_demo=settings.blocks_per_demo,
+            slots=settings.episode.slots, image_cap=settings.episode.image_cap, terminal_observations=terminal,
+            nominal_chunks=-(-step_limit // horizon),  # an unbounded selector: one shown interaction per chunk
         )
 
 

@@ -173,14 +173,6 @@ class RunContext:
 
 
 @runtime_checkable
-class ImageBounded(Protocol):
-    """A selector that knows the most LIVE observation images it can put in one request."""
-
-    def max_images(self, slots: int) -> int:
-        """Worst-case LIVE observation images with ``slots`` memory slots."""
-
-
-@runtime_checkable
 class PeriodicJoints(Protocol):
     """An embodiment whose joints wrap (continuous revolute joints): the continuity guard compares them mod 2π."""
 
@@ -197,10 +189,21 @@ class Privileged(Protocol):
 
 @runtime_checkable
 class ImageBudgeted(Protocol):
-    """A selector that shapes its selection to the LIVE images a request has room for."""
+    """A memory selector that says the most LIVE images its requests can hold: the one image-budget capability.
+
+    Both image-budget checks consult exactly this (the pre-flight ``app.check_before_start`` and each
+    episode's ``RequestBuilder.check_budget``): they tell the selector how many LIVE observation images a
+    request has room for (``with_image_budget``; the image cap less TRAIN) and count what the selector it
+    returns says (``max_images``). A selector without it is counted as two images per interaction it may
+    show (``max_shown``) plus the current view.
+    """
 
     def with_image_budget(self, images: int) -> MemorySelector:
-        """This selector, never showing more than ``images`` LIVE observation images."""
+        """This selector fitted to a request's room for ``images`` LIVE images (``self`` when the room changes
+        nothing); the episode runs the selector it returns, whose ``max_images`` the checks count."""
+
+    def max_images(self, slots: int) -> int:
+        """The most LIVE observation images one request shows with ``slots`` memory slots, the current view included."""
 
 
 @dataclass(frozen=True)

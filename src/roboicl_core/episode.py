@@ -86,6 +86,22 @@ class EpisodeSettings:
     budget: Budget = field(default_factory=Budget)
     """Per-episode limits (calls, input tokens, cost, consecutive refusals); unlimited by default."""
 
+    def for_task(self, task: TaskSpec) -> EpisodeSettings:
+        """These settings with H resolved for ``task`` (``auto``: from its step limit) and ``plan_rows >= H``
+        checked; settings already resolved for it are returned as they are.
+
+        ``settings.resolve`` calls it once per selected task (``RunSettings.episode_for`` hands on the
+        result); the episode loop calls it for settings built without a run (tests, benchmarks, scripts).
+        """
+        horizon = resolve_horizon(self.horizon, self.step_limit or task.step_limit)
+        if self.plan_rows is not None and self.plan_rows < horizon:
+            raise ValueError(
+                f"plan_rows={self.plan_rows} is shorter than the executed segment horizon={horizon} of task "
+                f"{task.name!r} (a plan of plan_rows={self.plan_rows} is below the H rows each call executes); "
+                f"set plan_rows>={horizon} (or plan_rows=null for no reuse)."
+            )
+        return self if self.horizon == horizon else replace(self, horizon=horizon)
+
 
 #: How an episode can end (``EpisodeResult.ended_by``).
 ENDED_BY = ("success", "step_limit", "budget", "refusals")
@@ -259,6 +275,7 @@ class EpisodeLoop:
                  gate: Gate | None = None, rate_limit: Any = None) -> None:
         self.t0 = time.perf_counter()
         self.embodiment, self.task, self.layout, self.seed = embodiment, task, layout, seed
+        settings = settings.for_task(task)  # as resolved by settings.resolve, or resolved here
         self.model, self.selector, self.settings = model, selector, settings
         self.train, self.image_cache, self.episode_id = train, image_cache, episode_id
         self.rec: EpisodeRecorder = recorder or NullRecorder()
@@ -266,13 +283,8 @@ class EpisodeLoop:
         self.rate_limit = rate_limit  # ratelimit.SharedRateLimit: waits until the provider budget allows a call
         self.spec = embodiment.spec.for_task(task)
         self.step_limit = settings.step_limit or task.step_limit
-        self.horizon = resolve_horizon(settings.horizon, self.step_limit)
+        self.horizon = int(settings.horizon)
         self.plan_rows = self.horizon if settings.plan_rows is None else int(settings.plan_rows)
-        if self.plan_rows < self.horizon:
-            raise ValueError(
-                f"plan_rows={self.plan_rows} is below the executed segment length H={self.horizon}; set "
-                f"plan_rows >= {self.horizon} or plan_rows=null."
-            )
         self.tally = _Tally()
         self.interactions: list[Interaction] = []
         self.tail: list[Exchange | NoCallReceipt] = []

@@ -35,7 +35,6 @@ from .budget import RunBudgetReached, run_cost
 from .contracts import Embodiment, EpisodeContext, MemorySelector, ModelBackend, Privileged
 from .demo_store import DemoStore, ensure_demonstrations
 from .episode import EpisodeResult, run_episode
-from .horizon import resolve_horizon
 from .report import SETTINGS_JSON, task_settings
 from .results import REQUESTED_KEYS, ResultsRow
 from .settings import RunSettings
@@ -201,6 +200,11 @@ def make_model(settings: RunSettings) -> Any:
     return plugins.registry().get("model", settings.model)(**settings.model_options)
 
 
+def make_selector(settings: RunSettings) -> MemorySelector:
+    """The LIVE memory selector, as configured; each episode's request builder fits it to its image room."""
+    return cast(MemorySelector, plugins.registry().get("memory", settings.memory)(**settings.memory_options))
+
+
 def make_gate(settings: RunSettings) -> Any:
     """The action-reuse gate (``gate=none``: pure replanning); built once, before any episode."""
     return plugins.registry().get("gate", settings.gate)(**settings.gate_options)
@@ -292,7 +296,7 @@ class EpisodeRunner:
         if self._gate is None:
             self._gate = make_gate(self.settings)
         if self._selector is None:
-            self._selector = plugins.registry().get("memory", self.settings.memory)(**self.settings.memory_options)
+            self._selector = make_selector(self.settings)
 
     def _before_act(self, chunk: Any, context: Any) -> str | None:
         reason = plugins.hook().roboicl_before_act(chunk=chunk, context=context)  # the first plugin's veto
@@ -315,7 +319,8 @@ class EpisodeRunner:
 
         settings = self.settings
         self.prepare()
-        train = self._train(task, resolve_horizon(settings.episode.horizon, settings.step_limit_for(task)))
+        episode = settings.episode_for(task)
+        train = self._train(task, int(episode.horizon))
         if self.embodiment is None:
             self.embodiment = self.make_embodiment()
         key = episode_key(task.name, layout, settings.shots, settings.seed)
@@ -326,7 +331,7 @@ class EpisodeRunner:
             result = run_episode(
                 self.embodiment, task, layout, settings.seed, self.model,
                 cast(MemorySelector, self._selector),  # prepare() built it
-                settings.episode,
+                episode,
                 train=train, image_cache=self.cache, recorder=recorder, before_act=self._before_act,
                 episode_id=key, prefix_check=prefix_is_stable, gate=self._gate, rate_limit=self.rate_limit,
             )
@@ -398,7 +403,7 @@ def _run_suite(settings: RunSettings, progress: bool, model: Any, gate: Any) -> 
             # TRAIN is recorded here, once per task: local workers only read the store, Ray actors
             # receive the bundles.
             for task in dict.fromkeys(t for t, _ in todo):
-                runner._train(task, resolve_horizon(settings.episode.horizon, settings.step_limit_for(task)))
+                runner._train(task, int(settings.episode_for(task).horizon))
             runner.close()
             if remote:
                 from .ray_executor import run_on_ray

@@ -2,7 +2,8 @@
 
 The reference stores H per task; its table is reproduced by thresholds on the step limit T, so a
 new task gets a sensible H without an entry anywhere: longer tasks get longer chunks, which keeps
-the number of model calls per episode roughly flat.
+the number of model calls per episode roughly flat. A run resolves it once per task
+(``EpisodeSettings.for_task``, called by ``settings.resolve``); everything else reads the result.
 """
 
 from __future__ import annotations

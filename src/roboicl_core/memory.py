@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from .contracts import ImageBounded, ImageBudgeted, MemorySelection, MemorySelector
+from .contracts import ImageBudgeted, MemorySelection, MemorySelector
 from .types import Interaction
 
 
@@ -126,6 +126,9 @@ class AnchoredSelector(GapListing):
     def max_images(self, slots: int) -> int:
         """Worst-case LIVE observation images: 2 per shown chunk; the current one is the latest's end."""
         return 2 * slots
+
+    def with_image_budget(self, images: int) -> AnchoredSelector:
+        return self  # a fixed layout: the room changes nothing
 
 
 def shown_images(interactions: Sequence[Interaction], shown: Sequence[int], current_step: int) -> int:
@@ -238,6 +241,9 @@ class FirstRecentSelector(GapListing):
         # With B=1 only the first chunk is shown, so the current observation is one more image.
         return 2 * slots if slots > 1 else 3
 
+    def with_image_budget(self, images: int) -> FirstRecentSelector:
+        return self  # a fixed layout: the room changes nothing
+
 
 class FullSelector(GapListing):
     """Every committed interaction, all of them stable."""
@@ -272,6 +278,9 @@ class NoMemorySelector(GapListing):
     def max_images(self, slots: int) -> int:
         return 1
 
+    def with_image_budget(self, images: int) -> NoMemorySelector:
+        return self  # a fixed layout: the room changes nothing
+
 
 #: The built-in selectors by name; each class is its own factory (its constructor's parameters are its options).
 SELECTORS: dict[str, Callable[..., MemorySelector]] = {
@@ -281,19 +290,19 @@ SELECTORS: dict[str, Callable[..., MemorySelector]] = {
 
 
 def fit_to_images(selector: MemorySelector, live_images: int) -> MemorySelector:
-    """``selector`` told how many LIVE images a request has room for, when it can use that."""
+    """``selector`` told a request has room for ``live_images`` LIVE images (``ImageBudgeted``), when it can be."""
     return selector.with_image_budget(live_images) if isinstance(selector, ImageBudgeted) else selector
 
 
 def live_image_bound(selector: MemorySelector, slots: int, nominal_chunks: int) -> int:
-    """Worst-case LIVE observation images a selector can put in one request.
+    """Worst-case LIVE observation images a (fitted) selector can put in one request.
 
-    Selectors may define ``max_images(slots)``; otherwise two images per shown chunk plus the
-    current observation. An unbounded selector (``max_shown`` is ``None``) shows every chunk, so
+    An ``ImageBudgeted`` selector says it (``max_images(slots)``); otherwise two images per shown chunk
+    plus the current observation. An unbounded selector (``max_shown`` is ``None``) shows every chunk, so
     adjacent chunks share endpoints: it is estimated as ``nominal_chunks + 1`` (T/H full-length
     chunks). The request builder still counts every request exactly and refuses one over the cap.
     """
-    if isinstance(selector, ImageBounded):
+    if isinstance(selector, ImageBudgeted):
         return int(selector.max_images(slots))
     shown = selector.max_shown(slots)
     if shown is None:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .contracts import MemorySelector
+from .contracts import ImageBudgeted, MemorySelector
 from .demos import TrainBlock, TrainBundle, TrainObservation
 from .grammar import (
     ACT,
@@ -252,7 +252,7 @@ def prefix_is_stable(prev_request: Request, next_request: Request) -> PrefixRepo
 
 def _check_total(
     *, train: int, terminal: int, live: int, cap: int, shots: int, blocks: int, slots: int,
-    selector: str, unbounded: bool,
+    selector: str, unbounded: bool, budgeted: bool = True,
 ) -> None:
     total = train + live
     if total <= cap:
@@ -267,6 +267,9 @@ def _check_total(
     fix = "Lower blocks_per_demo (J) or memory_slots (B)" if shots else "Lower memory_slots (B)"
     if unbounded:
         fix += ", or use memory=anchored"
+    elif not budgeted:  # counted as 2 per interaction shown + the current view; it may know it needs fewer
+        fix += (f", or give selector {selector!r} the ImageBudgeted capability (max_images(slots) and "
+                "with_image_budget(images), roboicl_core.contracts; docs/plugins.md) if it needs fewer")
     train_how = (f"TRAIN {train} (K={shots} demonstrations x J={blocks} windows x 2 endpoints{extra}, shared "
                  "endpoints once)" if shots else "no TRAIN images (K=0)")
     raise ImageBudgetError(
@@ -291,6 +294,7 @@ def check_image_budget(
     selector: str = "",
     unbounded: bool = False,
     live_images: int | None = None,
+    budgeted: bool = True,
 ) -> int:
     """Config-time check of ``2·K·J + terminal + 2·B <= cap`` (before any bundle or simulator exists).
 
@@ -298,16 +302,47 @@ def check_image_budget(
     then only the TRAIN part and the current view are checked here; ``RequestBuilder`` checks
     the exact count per episode and per request). ``live_images``, when given, is the selector's
     own worst case (``memory.live_image_bound``: adjacent chunks share an endpoint image) and
-    replaces ``2·max_shown``. Returns the worst-case image count.
+    replaces ``2·max_shown``; ``budgeted``: the selector has that capability (``ImageBudgeted``), so a
+    refusal does not suggest it. Returns the worst-case image count.
     """
     train = train_images(shots, blocks_per_demo, terminal_observations)
     live = live_images if live_images is not None else (1 if max_shown is None else max(1, 2 * max_shown))
     _check_total(
         train=train, terminal=terminal_observations if shots else 0, live=live, cap=image_cap,
         shots=shots, blocks=blocks_per_demo, slots=slots, selector=selector or "configured",
-        unbounded=unbounded,
+        unbounded=unbounded, budgeted=budgeted,
     )
     return train + live
+
+
+def check_memory_budget(
+    selector: MemorySelector,
+    *,
+    name: str,
+    shots: int,
+    blocks_per_demo: int,
+    slots: int,
+    image_cap: int,
+    terminal_observations: int,
+    nominal_chunks: int,
+) -> int:
+    """The pre-flight image-budget check of one configured selector (``name``) for one task.
+
+    The selector is fitted to the LIVE room the worst-case TRAIN leaves (``fit_to_images``), as
+    ``RequestBuilder`` fits it to its real prefix, and counted by its ``ImageBudgeted.max_images``
+    when it has the capability (else two images per interaction it may show plus the current view);
+    an unbounded one is counted as ``nominal_chunks`` (T/H) interactions shown. Returns the worst case.
+    """
+    room = image_cap - train_images(shots, blocks_per_demo, terminal_observations)
+    fitted = fit_to_images(selector, room)
+    shown = fitted.max_shown(slots)
+    return check_image_budget(
+        shots=shots, blocks_per_demo=blocks_per_demo, slots=slots, image_cap=image_cap,
+        terminal_observations=terminal_observations, max_shown=nominal_chunks if shown is None else shown,
+        selector=name, unbounded=shown is None,
+        live_images=None if shown is None else live_image_bound(fitted, slots, shown),
+        budgeted=isinstance(fitted, ImageBudgeted),
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -344,11 +379,6 @@ class RequestBuilder:
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon H={horizon} is not valid; it must be >= 1.")
-        if plan_rows is not None and plan_rows < horizon:
-            raise ValueError(
-                f"plan_rows={plan_rows} is below the executed segment length H={horizon}; set "
-                f"plan_rows >= {horizon} or plan_rows=null."
-            )
         if max_steps < 1:
             raise ValueError(f"step limit T={max_steps} is not valid; it must be >= 1.")
         self.spec = spec.for_task(task)
@@ -468,7 +498,7 @@ class RequestBuilder:
         _check_total(
             train=b["train"], terminal=b["terminal"], live=b["live"], cap=self.image_cap, shots=k,
             blocks=j, slots=self.slots, selector=self.selector.name,
-            unbounded=self.selector.max_shown(self.slots) is None,
+            unbounded=self.selector.max_shown(self.slots) is None, budgeted=isinstance(self.selector, ImageBudgeted),
         )
         return b["total"]
 
@@ -596,6 +626,7 @@ class RequestBuilder:
 
 
 __all__ = [
-    "ImageBudgetError", "check_image_budget", "PrefixReport", "Request", "RequestBuilder", "prefix_is_stable",
+    "ImageBudgetError", "check_image_budget", "check_memory_budget", "PrefixReport", "Request", "RequestBuilder",
+    "prefix_is_stable",
     "image_tokens", "message_bytes", "message_json", "message_tokens",
 ]

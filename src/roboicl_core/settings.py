@@ -11,13 +11,13 @@ import difflib
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, cast
 
 from .budget import KNOBS as BUDGET_KNOBS
 from .budget import Budget
 from .config_nodes import DEMO_SOURCE_GIVEN
 from .episode import EpisodeSettings
-from .horizon import resolve_horizon
 from .options import OptionError, conform, task_named
 from .plugins import Registry
 from .types import WINDOW_METHODS, TaskSpec
@@ -83,6 +83,20 @@ class RunSettings:
 
     def step_limit_for(self, task: TaskSpec) -> int:
         return self.episode.step_limit or task.step_limit
+
+    def episode_for(self, task: TaskSpec) -> EpisodeSettings:
+        """What ``task``'s episodes run with: ``episode`` with H resolved for the task (``horizon=auto``: from
+        its step limit) and checked against ``plan_rows``, once per task; every runner reads H here."""
+        resolved = self._task_episodes.get(task.name)
+        return resolved if resolved is not None else self.episode.for_task(task)
+
+    @cached_property
+    def _task_episodes(self) -> dict[str, EpisodeSettings]:
+        """``episode`` resolved for each selected task; ``resolve`` computes it (and so checks it) first."""
+        try:
+            return {task.name: self.episode.for_task(task) for task in self.tasks}
+        except ValueError as exc:  # plan_rows below a task's H
+            raise ConfigError(str(exc)) from None
 
 
 def auto_blocks(shots: int) -> int:
@@ -382,15 +396,6 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     horizon, plan_rows, max_reused = _rows_per_call(cfg)
     layouts = _layouts(cfg)
     seed, video, step_limit = _run_knobs(cfg)
-    if plan_rows is not None:
-        # H may be auto, so the plan is checked against every selected task's executed segment.
-        for task in tasks:
-            h = resolve_horizon(horizon, step_limit or task.step_limit)
-            if plan_rows < h:
-                raise ConfigError(
-                    f"plan_rows={plan_rows} is shorter than the executed segment horizon={h} of task "
-                    f"{task.name!r}; set plan_rows>={h} (or plan_rows=null for no reuse)."
-                )
     command, export, tracking = _command(cfg)
     executor, executor_options = _executor(cfg)
     _refuse_unknown_keys(cfg)
@@ -399,7 +404,7 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise ConfigError(f"tasks={names} names a task twice; each task runs once, list it once.")
-    return RunSettings(
+    settings = RunSettings(
         command=command, embodiment=emb_name, embodiment_options=emb_opts, tasks=tasks, **chosen,
         shots=shots, blocks_per_demo=blocks, layouts=layouts, seed=seed,
         episode=EpisodeSettings(horizon=horizon, slots=slots, step_limit=step_limit,
@@ -412,6 +417,9 @@ def resolve(cfg: Mapping[str, Any], registry: Registry) -> RunSettings:
         concurrency=_int(cfg, "concurrency", 1, default=1), export=export, tracking=tracking,
         executor=executor, executor_options=executor_options,
     )
+    for task in tasks:  # H resolved once per task (auto: from its step limit), plan_rows checked against it
+        settings.episode_for(task)
+    return settings
 
 
 #: ``model.*`` knobs that limit the run's provider traffic (``ratelimit.SharedRateLimit``).

@@ -40,6 +40,12 @@ class GripperEventMemory:
     def max_shown(self, slots: int) -> int:
         return slots
 
+    def max_images(self, slots: int) -> int:  # ImageBudgeted: two per shown one; the latest ends at the current view
+        return 2 * slots
+
+    def with_image_budget(self, images: int) -> GripperEventMemory:  # ImageBudgeted: a fixed layout
+        return self
+
 
 @hookimpl
 def roboicl_register(registrar):
