@@ -239,7 +239,8 @@ def export_robomimic(trajectories: Sequence[Trajectory], spec: EmbodimentSpec, o
             rows = np.asarray(traj.actions, float).copy()
             targets = _targets(traj, spec)
             for i, arm in enumerate(spec.arms):
-                rows[:, 7 * i + 6] = 1.0 - 2.0 * rows[:, 7 * i + 6]  # ours 1 open / 0 closed -> -1 / +1
+                grip = spec.gripper_column(i)
+                rows[:, grip] = 1.0 - 2.0 * rows[:, grip]  # ours 1 open / 0 closed -> -1 / +1
                 pose = _state(traj, arm.name, "ee_pose")
                 obs = {f"robot{i}_eef_pos": pose[:, :3], f"robot{i}_eef_quat": pose[:, [4, 5, 6, 3]],
                        f"robot{i}_joint_pos": _state(traj, arm.name, "joints")}
@@ -302,7 +303,7 @@ def lerobot_arms(spec: EmbodimentSpec) -> dict[str, dict[str, Any]]:
             "target_position": f"action.ee_target[{t}:{t + 3}]",
             "target_orientation": f"action.ee_target[{t + 3}:{t + 7}]",
             "target_orientation_format": "quat_wxyz",
-            "gripper": f"action[{7 * i + 6}]",
+            "gripper": f"action[{spec.gripper_column(i)}]",
             "gripper_open": 1.0,
             "gripper_closed": 0.0,
         }
@@ -453,8 +454,9 @@ def _lerobot_episode(traj: Trajectory, spec: EmbodimentSpec, e: int, first: int,
     rows = np.vstack([np.asarray(traj.actions, float), np.zeros((1, spec.action_dim))])
     hold = []
     for i, arm in enumerate(spec.arms):  # the last frame holds still at its pose and last command
-        rows[-1, 7 * i + 6] = traj.actions[-1][7 * i + 6]
-        hold.append(np.r_[traj.states[-1].arms[arm.name].ee_pose, traj.actions[-1][7 * i + 6]])
+        grip = spec.gripper_column(i)
+        rows[-1, grip] = traj.actions[-1][grip]
+        hold.append(np.r_[traj.states[-1].arms[arm.name].ee_pose, traj.actions[-1][grip]])
     target = np.vstack([np.hstack([targets[a.name] for a in spec.arms]), np.hstack(hold)])
     return {
         "observation.state": state.astype(np.float64), "action": rows, "action.ee_target": target,

@@ -126,6 +126,10 @@ class EmbodimentSpec:
         """Columns of arm ``index`` in an action row."""
         return slice(ARM_ACTION_WIDTH * index, ARM_ACTION_WIDTH * (index + 1))
 
+    def gripper_column(self, index: int) -> int:
+        """Column of arm ``index``'s gripper target in an action row (the last of its block)."""
+        return ARM_ACTION_WIDTH * (index + 1) - 1
+
     def action_columns(self) -> tuple[str, ...]:
         """Names of an action row's columns in order: ``dx ... gripper`` for one arm, ``<arm>.dx ...`` for several."""
         if len(self.arms) == 1:
