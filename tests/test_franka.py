@@ -267,10 +267,8 @@ def test_a_layout_is_the_same_in_another_process_and_robosuite_stays_quiet(frank
 
 
 def test_unknown_options_are_refused_with_the_known_ones():
-    from roboicl_franka.embodiment import FrankaEmbodiment
-
-    with pytest.raises(ValueError, match="known options: width, height, kp"):
-        FrankaEmbodiment(kpp=3)
+    with pytest.raises(ValueError, match="Known options: width=640, height=480, kp=1000.0"):
+        plugins.registry().get("embodiment", "franka")(kpp=3)  # the registered factory is checked
 
 
 def test_spec_matches_the_contract():

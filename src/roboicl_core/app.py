@@ -110,6 +110,7 @@ def _user_errors(run_dir: Any) -> Iterator[None]:
     from .demo_store import DemoIntegrityError, DemoStoreError
     from .demos import DemonstrationError
     from .export import ExportError
+    from .options import OptionError
     from .requests import ImageBudgetError
     from .secrets import redact_text
     from .windows import WindowSelectionError
@@ -117,7 +118,7 @@ def _user_errors(run_dir: Any) -> Iterator[None]:
     try:
         yield
     except (DemoStoreError, DemoIntegrityError, DemonstrationError, WindowSelectionError, ImageBudgetError,
-            RunDirectoryError, ExportError, DemoImportError) as exc:
+            RunDirectoryError, ExportError, DemoImportError, OptionError) as exc:  # OptionError: a plugin refused a value
         raise UserError(redact_text(str(exc))) from None
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRNOS:

@@ -13,6 +13,11 @@ serves), the node names the plugin as ``backend`` instead. Parameters whose defa
 value (a callable a test injects) are left out, and so are those the core passes itself (a
 demonstration source's ``spec``, ``task``, ``embodiment`` and ``count``).
 
+Making a node imports nothing heavy: a lazy factory's parameters are read from its module's source
+(``ast``; a default may be a literal or a module-level constant), so composing a config imports no
+simulator or provider SDK; only a factory whose source says more than that is imported to read its
+signature.
+
 A plugin may still ship a YAML file for a group option (through ``roboicl_config_searchpath``); it
 is found before these nodes. Presets that are not one factory's options (``budget/litellm.yaml``,
 ``context/``, ``experiment/``) stay YAML files.
@@ -20,12 +25,15 @@ is found before these nodes. Presets that are not one factory's options (``budge
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import inspect
 import re
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-from .options import _target, accepted
+from .options import _target, accepted, lazy
 from .plugins import CONFIG_GROUPS, Registry
 
 #: The parameters of a demonstration source that the core passes itself (not options).
@@ -52,20 +60,122 @@ def _config_value(value: Any) -> Any:
     return _NOT_CONFIG
 
 
+_REQUIRED = object()
+"""A parameter without a default."""
+
+
+class _Unknown(Exception):
+    """The source does not tell a default (the module must be imported to read the signature)."""
+
+
+def parameters(factory: Callable[..., Any]) -> dict[str, Any] | None:
+    """``factory``'s keyword options and their defaults (``_REQUIRED`` for none), ``None`` if it takes any.
+
+    A lazy factory not yet imported is read from its module's source when the source tells every
+    default (``static_parameters``); anything else through ``inspect.signature``.
+    """
+    if isinstance(factory, lazy) and factory._resolved is None:
+        try:
+            return static_parameters(factory.target)
+        except _Unknown:
+            pass
+    params = accepted(factory)
+    if params is None:
+        return None
+    return {k: _REQUIRED if p.default is inspect.Parameter.empty else p.default for k, p in params.items()}
+
+
+def static_parameters(target: str) -> dict[str, Any] | None:
+    """The parameters of ``"package.module:Name"`` (a class's ``__init__`` or a function), from its source.
+
+    Imports only the parent packages (to find the module's file). Raises ``_Unknown`` when a default
+    is neither a literal nor a module-level constant (or one imported from a sibling module), when
+    the class has no ``__init__`` of its own, or when the source cannot be found.
+    """
+    module, _, attr = target.partition(":")
+    tree, path = _module_tree(module)
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name == attr:
+            init = next((n for n in node.body if isinstance(n, ast.FunctionDef) and n.name == "__init__"), None)
+            if init is None:
+                raise _Unknown(target)
+            return _arguments(init.args, skip_first=True, constants=lambda n: _constant(tree, path, n))
+        if isinstance(node, ast.FunctionDef) and node.name == attr:
+            return _arguments(node.args, skip_first=False, constants=lambda n: _constant(tree, path, n))
+    raise _Unknown(target)
+
+
+def _module_tree(module: str) -> tuple[ast.Module, Path]:
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError) as exc:
+        raise _Unknown(module) from exc
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        raise _Unknown(module)
+    path = Path(spec.origin)
+    return ast.parse(path.read_text()), path
+
+
+def _arguments(args: ast.arguments, skip_first: bool, constants: Callable[[str], Any]) -> dict[str, Any] | None:
+    if args.kwarg is not None:
+        return None  # takes anything: declares nothing
+    positional = [*args.posonlyargs, *args.args]
+    defaults: list[ast.expr | None] = [None] * (len(positional) - len(args.defaults)) + list(args.defaults)
+    pairs = list(zip(positional, defaults, strict=True))[1 if skip_first else 0:]
+    pairs += list(zip(args.kwonlyargs, args.kw_defaults, strict=True))
+    out: dict[str, Any] = {}
+    for arg, default in pairs:
+        if arg.arg.startswith("_") or arg in args.posonlyargs:
+            continue
+        out[arg.arg] = _REQUIRED if default is None else _default(default, constants)
+    return out
+
+
+def _default(node: ast.expr, constants: Callable[[str], Any]) -> Any:
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        pass
+    if isinstance(node, ast.Name):
+        return constants(node.id)
+    if isinstance(node, ast.Attribute):
+        return _NOT_CONFIG  # e.g. time.sleep: an injected callable, not an option
+    raise _Unknown(ast.dump(node))
+
+
+def _constant(tree: ast.Module, path: Path, name: str, depth: int = 0) -> Any:
+    """A module-level ``NAME = <literal>`` of ``tree`` (or of the sibling module it imports ``NAME`` from)."""
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        value = getattr(node, "value", None)
+        if value is not None and any(isinstance(t, ast.Name) and t.id == name for t in targets):
+            try:
+                return ast.literal_eval(value)
+            except ValueError as exc:
+                raise _Unknown(name) from exc
+        if (isinstance(node, ast.ImportFrom) and node.level == 1 and node.module and depth == 0
+                and any((a.asname or a.name) == name for a in node.names)):
+            sibling = path.with_name(node.module.replace(".", "/") + ".py")
+            if sibling.is_file():
+                original = next(a.name for a in node.names if (a.asname or a.name) == name)
+                return _constant(ast.parse(sibling.read_text()), sibling, original, depth + 1)
+    raise _Unknown(name)
+
+
 def node_for(kind: str, name: str, factory: Callable[..., Any]) -> dict[str, Any] | None:
     """The group option ``kind=name`` as a plain dict (``None`` for a factory that declares nothing)."""
-    params = accepted(factory)
+    params = parameters(factory)
     if params is None:
         return None
     takes_name = "name" in params
     node: dict[str, Any] = {"backend": name} if takes_name else {"name": name}
-    for key, param in params.items():
+    for key, default in params.items():
         if key in GIVEN.get(kind, ()) or key == "backend":
             continue
-        if param.default is inspect.Parameter.empty:
+        if default is _REQUIRED:
             node[key] = "???"
             continue
-        value = _config_value(param.default)
+        value = _config_value(default)
         if value is not _NOT_CONFIG:
             node[key] = value
     return node
@@ -127,4 +237,4 @@ def _section_entries(lines: Sequence[str]) -> dict[str, str]:
     return found
 
 
-__all__ = ["DEMO_SOURCE_GIVEN", "GIVEN", "node_for", "parameter_docs", "store_nodes"]
+__all__ = ["DEMO_SOURCE_GIVEN", "GIVEN", "node_for", "parameter_docs", "parameters", "static_parameters", "store_nodes"]

@@ -604,7 +604,11 @@ def _record_missing(store: DemoStore, embodiment_factory: Callable[[], Any], tas
 
 
 class HDF5DemoSource:
-    """``DemoSource`` over our own HDF5 store."""
+    """``DemoSource`` over our own HDF5 store (``demos=hdf5 demos.root=DIR``: another store than ``demo_store``).
+
+    Options:
+        root: the store's folder (holds <embodiment>/<task>.hdf5)
+    """
 
     name = "hdf5"
 

@@ -249,6 +249,7 @@ class Checked:
 
     def __init__(self, kind: str, name: str, factory: Callable[..., Any]) -> None:
         self.kind, self.name, self.factory = kind, name, factory
+        self.__module__ = getattr(factory, "__module__", __name__)  # the plugin's, as the factory's
 
     def __call__(self, **options: Any) -> Any:
         values = conform(self.kind, self.name, self.factory, options)

@@ -127,6 +127,21 @@ def _close_key(key: str, cfg: Any, overrides: list[str]) -> str:
     return f" Did you mean {fixed}={value}?" if value is not None and not parent else f" Did you mean {fixed}?"
 
 
+def _declared_by(key: str, cfg: Any) -> str:
+    """`` (embodiment=franka's options are the parameters of FrankaEmbodiment in ...)`` for a plugin group's key."""
+    from . import plugins
+    from .options import declared_in
+
+    group = key.partition(".")[0]
+    kind = next((k for k, g in plugins.CONFIG_GROUPS.items() if g == group), group)
+    node = cfg.get(group) if cfg is not None else None
+    name = (node.get("backend") or node.get("name")) if node is not None and hasattr(node, "get") else None
+    table = plugins.registry().entries.get(kind, {})
+    if not name or name not in table:
+        return ""
+    return f" ({group}={name}'s options are the parameters of {declared_in(table[name].obj)})"
+
+
 def _task_options(overrides: list[str], listed: list[str]) -> list[str]:
     """The tasks of the command line's embodiment (Hydra lists every embodiment's task files)."""
     from . import plugins
@@ -154,7 +169,7 @@ def _one_line(exc: Exception, overrides: Sequence[str] = ()) -> str:
     if override:
         key = override.group(1)
         cfg = _composed_without(overrides, key)
-        hint = _other_option_hint(key, cfg) or _close_key(key, cfg, overrides)
+        hint = (_other_option_hint(key, cfg) or _close_key(key, cfg, overrides)) + _declared_by(key, cfg)
         return (f"{key} is not a setting of this config, so it cannot be overridden.{hint} Check the spelling "
                 f"(`python -m roboicl_core --cfg job` prints every setting) or add a new key with +{key}=...")
     parse = re.search(r"Error parsing override '([^']*)'", text)

@@ -3,8 +3,8 @@
 A second entry point of the same distribution (``example_arm`` beside ``example``): each entry
 point is one plugin in ``python -m roboicl_core plugins``. Importing this module imports neither
 mujoco nor the simulator side of the package; the factory does, when an embodiment is built, so
-plugin discovery stays fast. The Hydra config (``conf/embodiment/example_arm.yaml``) is contributed
-by the ``example`` plugin's ``roboicl_config_searchpath`` hook, which serves the whole package.
+plugin discovery stays fast. No config file: ``embodiment=example_arm`` and its options are made
+from ``ExampleArm``'s signature, and ``place_cube``, the first task registered for it, is its default.
 """
 
 from __future__ import annotations
