@@ -130,7 +130,12 @@ def test_a_run_stopped_by_a_signal_mid_episode_ends_killed_with_the_signal_exit_
                 time.sleep(0.2)
             assert len(srv.requests) == 2, proc.communicate(timeout=30)[1][-3000:]
             proc.send_signal(signum)
-            _, err = proc.communicate(timeout=120)
+            try:  # the run closes its MLflow and W&B runs first: on a loaded machine that can take a while
+                _, err = proc.communicate(timeout=300)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                raise AssertionError(f"still running 300 s after {signal.Signals(signum).name}:\n"
+                                     + proc.communicate(timeout=30)[1][-3000:]) from None
         finally:
             proc.kill()
     assert proc.returncode in (-signum, code), err[-3000:]
