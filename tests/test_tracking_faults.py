@@ -122,8 +122,11 @@ def test_a_run_whose_model_raises_mid_episode_ends_failed_with_the_error_and_exi
 def test_a_run_stopped_by_a_signal_mid_episode_ends_killed_with_the_signal_exit_code(tmp_path, signum, status, code):
     with fp.FakeProvider(lifetime_s=200, default=fp.tool_call(hold_still())) as srv:
         srv.script(fp.tool_call(hold_still()), fp.stall(120))  # the second call never returns
+        # SIGINT at its default in the child: a shell without job control starts background jobs (a CI
+        # script run with &) with SIGINT ignored, and Python then never raises KeyboardInterrupt.
         proc = subprocess.Popen(_args(tmp_path, *_litellm(srv.url)), env=_env(tmp_path), cwd=tmp_path,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         try:
             deadline = time.monotonic() + 240
             while len(srv.requests) < 2 and proc.poll() is None and time.monotonic() < deadline:
