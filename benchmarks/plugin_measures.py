@@ -65,7 +65,7 @@ def main() -> None:
     mentions = [m for p in core for m in _code_mentions(p)]
     conf = REPO / "src" / "roboicl_conf"
     registry = plugins.registry()
-    groups = {plugins.CONFIG_GROUPS.get(k, k): k for k in GIVEN}
+    groups = {plugins.group_of(k): k for k in GIVEN}
     plugin_configs = [str(p.relative_to(conf)) for p in conf.rglob("*.yaml")
                       if p.parent.name in groups and p.stem in registry.names(groups[p.parent.name])]
     undeclared = [f"{k}={n}" for k in GIVEN for n in registry.names(k) if accepted(registry.entries[k][n].obj) is None]

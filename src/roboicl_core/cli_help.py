@@ -172,9 +172,8 @@ def _comments(group: str, option: str) -> dict[str, str]:
         return yaml_comments(path.read_text())
     from . import plugins
     from .config_nodes import parameter_docs
-    from .plugins import CONFIG_GROUPS
 
-    kind = next((k for k, g in CONFIG_GROUPS.items() if g == group), group)
+    kind = plugins.kind_of(group)
     table = plugins.registry().entries.get(kind, {})
     return parameter_docs(table[option].obj) if option in table else {}
 

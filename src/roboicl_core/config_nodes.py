@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from .options import _target, accepted, lazy
-from .plugins import CONFIG_GROUPS, Registry
+from .plugins import Registry, group_of
 
 #: The parameters of a demonstration source that the core passes itself (not options).
 DEMO_SOURCE_GIVEN = ("spec", "task", "embodiment", "count")
@@ -187,7 +187,7 @@ def store_nodes(registry: Registry) -> None:
 
     store = ConfigStore.instance()
     for kind in GIVEN:
-        group = CONFIG_GROUPS.get(kind, kind)
+        group = group_of(kind)
         for name in registry.names(kind):
             node = node_for(kind, name, registry.entries[kind][name].obj)
             if node is not None:

@@ -31,6 +31,16 @@ KINDS = ("embodiment", "task", "model", "memory", "gate", "demo_source")
 CONFIG_GROUPS = {"demo_source": "demos"}
 
 
+def group_of(kind: str) -> str:
+    """The config group ``kind``'s options are set under (``demo_source`` -> ``demos``)."""
+    return CONFIG_GROUPS.get(kind, kind)
+
+
+def kind_of(group: str) -> str:
+    """The plugin kind a config group selects (``demos`` -> ``demo_source``)."""
+    return next((k for k, g in CONFIG_GROUPS.items() if g == group), group)
+
+
 class UnknownPluginError(LookupError):
     """A name that no registered plugin provides; the message lists the known names."""
 
@@ -78,7 +88,7 @@ class Registry:
             )
         obj = table[name].obj
         # Every factory is handed out checked: its signature is the one declaration of its options.
-        return obj if kind == "task" else Checked(CONFIG_GROUPS.get(kind, kind), name, obj)
+        return obj if kind == "task" else Checked(group_of(kind), name, obj)
 
     def tasks_for(self, embodiment: str) -> list[TaskSpec]:
         return [

@@ -133,7 +133,7 @@ def _declared_by(key: str, cfg: Any) -> str:
     from .options import declared_in
 
     group = key.partition(".")[0]
-    kind = next((k for k, g in plugins.CONFIG_GROUPS.items() if g == group), group)
+    kind = plugins.kind_of(group)
     node = cfg.get(group) if cfg is not None else None
     name = (node.get("backend") or node.get("name")) if node is not None and hasattr(node, "get") else None
     table = plugins.registry().entries.get(kind, {})
